@@ -1,0 +1,185 @@
+"""Grid worlds in JAX: a single-agent maze and a two-agent switch task.
+
+Layouts are strings: '#' wall, '.' free, 'T' target (a cell the goal asks to be occupied).
+Agents move stay / up / right / down / left; walls block; agents may share a cell.
+
+Observation of agent i (one-hot, so an MLP learns these worlds in seconds):
+    [own cell one-hot (H*W)]                                           single agent
+    [own cell (H*W), the other agents' cells (H*W), agent index (N)]   several agents
+Goal map m_g: the occupancy map of the joint observation, i.e. how many agents stand on each
+cell (H*W); g* puts one agent on every target. goal="targets" keeps only the target cells
+(a 1- or 2-bit goal: fewer distinct goals, so many duplicates in a batch, which InfoNCE
+treats as negatives; notebook 03 compares the two).
+An episode ends one step after every target is occupied, so the goal state is observed and
+reaches the replay buffer, or after max_steps.
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from minicrl.envs import ActionSpec
+
+MOVES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]])  # stay, up, right, down, left
+
+MAZE = (  # 7 x 7 inside its walls, two loops; the farthest cell is 14 steps from the target
+    "#########",
+    "#...#...#",
+    "#.#.#.#.#",
+    "#.#...#.#",
+    "#.#####.#",
+    "#...#...#",
+    "#.#.#.#.#",
+    "#.#...#T#",
+    "#########",
+)
+
+SWITCHES = (  # two rooms joined by a door; each switch needs its own agent
+    "#########",
+    "#T..#...#",
+    "#...#...#",
+    "#.......#",
+    "#...#...#",
+    "#...#..T#",
+    "#########",
+)
+
+
+class GridState(NamedTuple):
+    pos: jax.Array      # (N, 2) int row, column of each agent
+    t: jax.Array        # () steps taken in this episode
+    reached: jax.Array  # () bool, every target occupied now: the episode ends next step
+
+
+@dataclasses.dataclass(frozen=True)
+class GridEnv:
+    layout: tuple = MAZE
+    num_agents: int = 1
+    max_steps: int = 40
+    goal: str = "occupancy"     # m_g: "occupancy" (H*W) or "targets" (one entry per target)
+    is_jax = True
+
+    def __post_init__(self):
+        rows = {len(r) for r in self.layout}
+        if len(rows) != 1 or not set("".join(self.layout)) <= set("#.T"):
+            raise ValueError("layout must be equal-length strings of '#', '.' and 'T'")
+        if self.goal not in ("occupancy", "targets"):
+            raise ValueError(f"goal must be 'occupancy' or 'targets', got {self.goal!r}")
+        if self.num_agents < 1 or self.max_steps < 1:
+            raise ValueError("num_agents and max_steps must be positive")
+
+    # ---- static facts, derived from the layout -------------------------------------
+    @cached_property
+    def grid(self):
+        return np.array([list(r) for r in self.layout])            # (H, W) characters
+
+    @property
+    def shape(self):
+        return self.grid.shape
+
+    @cached_property
+    def walls(self):
+        return self.grid == "#"
+
+    @cached_property
+    def targets(self):
+        return np.argwhere(self.grid == "T")                       # (num_targets, 2)
+
+    @cached_property
+    def start_cells(self):
+        return np.argwhere(self.grid == ".")                       # free, not a target
+
+    @property
+    def num_cells(self):
+        return self.grid.size
+
+    @property
+    def obs_dim(self):
+        n = self.num_agents
+        return self.num_cells if n == 1 else 2 * self.num_cells + n
+
+    @property
+    def action_spec(self):
+        return ActionSpec("discrete", len(MOVES))
+
+    @property
+    def goal_dim(self):
+        return self.num_cells if self.goal == "occupancy" else len(self.targets)
+
+    @property
+    def episode_limit(self):
+        return self.max_steps + 1
+
+    @cached_property
+    def g_star(self):
+        occupancy = np.zeros(self.num_cells, np.float32)
+        occupancy[self.cell_index(self.targets)] = 1.0
+        return occupancy if self.goal == "occupancy" else np.ones(len(self.targets), np.float32)
+
+    def cell_index(self, pos):
+        return pos[..., 0] * self.shape[1] + pos[..., 1]
+
+    # ---- the functional interface ---------------------------------------------------
+    def observe(self, pos):
+        """Agents' positions (N, 2) -> observations (N, obs_dim)."""
+        own = jax.nn.one_hot(self.cell_index(pos), self.num_cells)   # (N, H*W)
+        if self.num_agents == 1:
+            return own
+        others = own.sum(0, keepdims=True) - own                     # (N, H*W)
+        return jnp.concatenate([own, others, jnp.eye(self.num_agents)], axis=1)
+
+    def m_g(self, obs):
+        """Goal map: joint observation (N, obs_dim) -> achieved goal (goal_dim,)."""
+        occupancy = obs[:, : self.num_cells].sum(0)                   # (H*W,)
+        return occupancy if self.goal == "occupancy" else occupancy[self.cell_index(self.targets)]
+
+    def all_targets_occupied(self, pos):
+        on = (pos[:, None, :] == jnp.asarray(self.targets)[None]).all(-1)  # (N, num_targets)
+        return on.any(0).all() if len(self.targets) else jnp.array(False)
+
+    def reset(self, key):
+        cells = jnp.asarray(self.start_cells)
+        pos = cells[jax.random.randint(key, (self.num_agents,), 0, len(cells))]
+        return self.observe(pos), GridState(pos, jnp.array(0), jnp.array(False))
+
+    def step(self, key, state: GridState, actions):
+        """actions: (N,) ints in 0..4. Returns (obs, state, done, info), reset on done."""
+        new = state.pos + jnp.asarray(MOVES)[actions]
+        pos = jnp.where(jnp.asarray(self.walls)[new[:, 0], new[:, 1]][:, None], state.pos, new)
+        t, reached = state.t + 1, self.all_targets_occupied(pos)
+        success = state.reached                       # the goal state was seen last step
+        done = success | ((t >= self.max_steps) & ~reached)
+        reset_obs, reset_state = self.reset(key)
+        next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, GridState(pos, t, reached))
+        obs = jnp.where(done, reset_obs, self.observe(pos))
+        return obs, next_state, done, {"success": success}
+
+    def action_mask(self, state):
+        """Every move is allowed (walls just block): an empty (N, 0) mask."""
+        return jnp.ones((self.num_agents, 0), bool)
+
+    # ---- exact dynamics, for checking the critic (notebook 01) ----------------------
+    def transition_tensor(self):
+        """P[s, a, s'] of a single agent over all H*W cells (walls never entered)."""
+        H, W = self.shape
+        P = np.zeros((H * W, len(MOVES), H * W))
+        for r, c in np.argwhere(~self.walls):
+            for a, (dr, dc) in enumerate(MOVES):
+                nr, nc = (r + dr, c + dc) if not self.walls[r + dr, c + dc] else (r, c)
+                P[r * W + c, a, nr * W + nc] = 1.0
+        return P
+
+
+def maze(**kwargs):
+    """grid:maze, one agent, goal = stand on the target cell."""
+    return GridEnv(**{"layout": MAZE, "num_agents": 1, "max_steps": 40, **kwargs})
+
+
+def switches(**kwargs):
+    """grid:switches, two agents, goal = both switches occupied at once."""
+    return GridEnv(**{"layout": SWITCHES, "num_agents": 2, "max_steps": 40, **kwargs})

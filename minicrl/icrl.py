@@ -1,0 +1,615 @@
+"""Independent Contrastive RL (ICRL), in one file you can read top to bottom.
+
+The method is Section 4 and Algorithm 1 of the paper in ``shared/seed`` ("Self-supervised
+multi-agent goal reaching"); hyperparameters are its Appendix C, discrete actions Appendix D.
+No reward is used anywhere. The pieces, in the order of the algorithm box:
+
+    1. networks    init_mlp, mlp                LayerNorm + swish MLPs as plain functions
+    2. critic      phi, psi, energy, critic_f    f(o, a, g) = -||phi(o, a) - psi(g)||_2
+    3. InfoNCE     infonce_loss                 symmetric InfoNCE + logsumexp penalty
+    4. relabeling  sample_future_indices        future goals Delta ~ Geom(1 - gamma) ahead
+    5. actor       gumbel_softmax, discrete_head, tanh_gaussian_head
+    6. losses      critic_loss, actor_loss, alpha_loss, update_step
+    7. buffer      init_buffer, add_to_buffer, sample_batch
+    8. the loop    rollout, make_train -> train(key)
+    9. evaluation  evaluate, save, load
+
+Shapes: B = batch, d = representation size, T = time, C = columns (env x agent),
+E = environments, N = agents per environment.
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+import math
+import time
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything a run needs; the defaults learn a grid task in about a minute on a CPU."""
+    env: str = "grid:switches"      # environment name, see minicrl.make_env
+    seed: int = 0
+    num_envs: int = 64              # environments collecting in parallel
+    unroll_length: int = 16         # env steps per environment per epoch
+    num_epochs: int = 150           # one epoch = collect, then `updates_per_epoch` gradient steps
+    updates_per_epoch: int = 16
+    batch_size: int = 256           # positive pairs per InfoNCE batch (the paper: 256)
+    gamma: float = 0.9              # discount of the occupancy the critic learns (paper: 0.99)
+    hidden: tuple = (128, 128)      # MLP widths (paper's code: 4 x 1024; ours fits a CPU)
+    repr_dim: int = 64              # size d of phi and psi (paper: 64)
+    lr: float = 1e-3                # actor, critic and alpha learning rate (paper: 3e-4)
+    loss_kind: str = "symmetric"    # "symmetric" (paper), "forward" (paper's code), "backward"
+    logsumexp_penalty: float = 0.1  # coefficient c of the logsumexp penalty (see infonce_loss)
+    min_replay: int = 32            # rollout steps per column in the buffer before training
+    max_replay: int = 512           # rollout steps per column kept, first in first out
+    target_entropy: float | None = None  # None: 0.5 ln|A| (discrete), -0.5 dim (continuous)
+    critic_action: str = "relaxed"  # what the critic sees: "relaxed", "softmax" or "onehot"
+    tau: float = 1.0                # Gumbel-softmax temperature
+    eval_envs: int = 64             # environments of one deterministic evaluation
+    eval_every: int = 5             # epochs between evaluations
+    verbose: bool = True            # print one line per evaluation
+
+
+def check_config(config: Config) -> None:
+    """Turn the usual mistakes into one sentence each, before any JAX trace."""
+    if not 0.0 < config.gamma < 1.0:
+        raise ValueError(f"gamma must lie in (0, 1), got {config.gamma}")
+    for name in ("num_envs", "unroll_length", "num_epochs", "batch_size", "eval_envs",
+                 "eval_every", "min_replay", "max_replay", "repr_dim"):
+        if int(getattr(config, name)) < 1:
+            raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
+    if config.min_replay > config.max_replay:
+        raise ValueError(f"min_replay ({config.min_replay}) exceeds max_replay ({config.max_replay})")
+    if config.loss_kind not in LOSS_KINDS:
+        raise ValueError(f"loss_kind must be one of {LOSS_KINDS}, got {config.loss_kind!r}")
+    if config.critic_action not in CRITIC_ACTIONS:
+        raise ValueError(f"critic_action must be one of {CRITIC_ACTIONS}, got {config.critic_action!r}")
+
+
+# ----------------------------------------------------------------------------------------
+# 1. Networks: an MLP is a list of layer dicts, and `mlp` applies it.
+# ----------------------------------------------------------------------------------------
+def init_mlp(key, sizes):
+    """Parameters of an MLP with layer sizes (in, h1, ..., out); hidden layers get LayerNorm."""
+    layers = []
+    for i, k in enumerate(jax.random.split(key, len(sizes) - 1)):
+        n_in, n_out = sizes[i], sizes[i + 1]
+        layer = {"w": jax.random.normal(k, (n_in, n_out)) / math.sqrt(n_in), "b": jnp.zeros(n_out)}
+        if i < len(sizes) - 2:
+            layer.update(scale=jnp.ones(n_out), shift=jnp.zeros(n_out))
+        layers.append(layer)
+    return layers
+
+
+def mlp(layers, x):
+    """Dense -> LayerNorm -> swish for each hidden layer, then a linear output. x: (..., in)."""
+    for layer in layers[:-1]:
+        x = x @ layer["w"] + layer["b"]
+        mean, var = x.mean(-1, keepdims=True), x.var(-1, keepdims=True)
+        x = (x - mean) * jax.lax.rsqrt(var + 1e-6) * layer["scale"] + layer["shift"]
+        x = jax.nn.swish(x)
+    return x @ layers[-1]["w"] + layers[-1]["b"]
+
+
+def init_params(key, obs_dim, action_spec, goal_dim, config: Config):
+    """phi(o, a), psi(g), the actor pi(. | o, g) and log alpha; all agents share them.
+
+    action_spec.kind is "discrete" (the actor outputs `size` logits, the critic sees a soft
+    action of `size` entries) or "continuous" (mean and log std of `size` dimensions).
+    """
+    k_phi, k_psi, k_actor = jax.random.split(key, 3)
+    hidden, action_dim = tuple(config.hidden), action_spec.size
+    actor_out = action_dim if action_spec.kind == "discrete" else 2 * action_dim
+    return {
+        "phi": init_mlp(k_phi, (obs_dim + action_dim, *hidden, config.repr_dim)),
+        "psi": init_mlp(k_psi, (goal_dim, *hidden, config.repr_dim)),
+        "actor": init_mlp(k_actor, (obs_dim + goal_dim, *hidden, actor_out)),
+        "log_alpha": jnp.zeros(()),  # alpha = 1 at the start, as in the paper's code
+    }
+
+
+# ----------------------------------------------------------------------------------------
+# 2. The critic: f(o, a, g) = -||phi(o, a) - psi(g)||_2
+# ----------------------------------------------------------------------------------------
+def phi(params, obs, action):
+    """State-action representation. obs: (B, obs_dim), action: (B, action_dim) -> (B, d)."""
+    return mlp(params["phi"], jnp.concatenate([obs, action], axis=-1))
+
+
+def psi(params, goal):
+    """Goal representation. goal: (B, goal_dim) -> (B, d)."""
+    return mlp(params["psi"], goal)
+
+
+def energy(phi, psi):
+    """All pairs F[i, j] = -||phi_i - psi_j||_2. phi: (B, d), psi: (K, d) -> (B, K).
+
+    The squared distance is computed as |a|^2 + |b|^2 - 2 a.b (one matmul, no (B, K, d)
+    tensor); the epsilon keeps sqrt differentiable where a distance is exactly zero.
+    """
+    if phi.ndim != 2 or psi.ndim != 2 or phi.shape[1] != psi.shape[1]:
+        raise ValueError(f"energy expects phi (B, d) and psi (K, d), got {phi.shape} and {psi.shape}")
+    sq = (phi**2).sum(1)[:, None] + (psi**2).sum(1)[None, :] - 2.0 * phi @ psi.T
+    return -jnp.sqrt(jnp.maximum(sq, 0.0) + 1e-6)
+
+
+def critic_f(params, obs, action, goal):
+    """f(o_i, a_i, g_i) for matched rows only: (B, ...) -> (B,). Used by the actor."""
+    diff = phi(params, obs, action) - psi(params, goal)
+    return -jnp.sqrt((diff**2).sum(-1) + 1e-6)
+
+
+# ----------------------------------------------------------------------------------------
+# 3. InfoNCE: row i of F is a classification of which goal in the batch is i's future
+# ----------------------------------------------------------------------------------------
+LOSS_KINDS = ("symmetric", "forward", "backward")
+
+
+def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
+    """Contrastive critic loss from an energy matrix logits = F: (B, B), positives on the diagonal.
+
+    forward   -mean_i log softmax_j F[i, j] at j = i   (which goal belongs to (o_i, a_i)?)
+    backward  -mean_i log softmax_j F[j, i] at j = i   (which (o, a) reached goal g_i?)
+    symmetric forward + backward                       (the paper's Eq. 2)
+    plus      logsumexp_penalty * mean_i (logsumexp_j F[i, j])^2
+
+    InfoNCE is unchanged when a row of F is shifted by a constant, so without a penalty the
+    scale of f drifts; the penalty pins each row's logsumexp near 0, which makes exp f a
+    normalised density (f ~ log occupancy). The paper's Eq. 2 writes the penalty as the plain
+    sum of the row and column logsumexps with coefficient 0.01, its hyperparameter table says
+    0.1, and its code (like JaxGCRL) squares the row logsumexp with 0.1. We follow the code:
+    squared, row only, 0.1; a plain (unsquared) logsumexp would be unbounded below. Means,
+    not sums, so a learning rate carries over between batch sizes.
+    """
+    if logits.ndim != 2 or logits.shape[0] != logits.shape[1]:
+        raise ValueError(f"infonce_loss expects a square (B, B) logits matrix, got shape {logits.shape}")
+    if kind not in LOSS_KINDS:
+        raise ValueError(f"kind must be one of {LOSS_KINDS}, got {kind!r}")
+    positives = jnp.diagonal(logits)                        # (B,)
+    row_lse = jax.nn.logsumexp(logits, axis=1)              # (B,) normaliser over goals
+    col_lse = jax.nn.logsumexp(logits, axis=0)              # (B,) normaliser over (o, a)
+    forward, backward = jnp.mean(row_lse - positives), jnp.mean(col_lse - positives)
+    loss = {"forward": forward, "backward": backward, "symmetric": forward + backward}[kind]
+    return loss + logsumexp_penalty * jnp.mean(row_lse**2)
+
+
+# ----------------------------------------------------------------------------------------
+# 4. Hindsight relabeling: the positive goal of step t is the goal achieved at t + Delta
+# ----------------------------------------------------------------------------------------
+def episode_ends(episode_id):
+    """Last time index of the episode each step belongs to. episode_id: (T, B) -> (T, B).
+
+    An episode is a run of equal ids in one column; the buffer's end also ends it.
+    """
+    T, B = episode_id.shape
+    same_as_next = episode_id[:-1] == episode_id[1:]        # (T-1, B)
+
+    def back(end_next, xs):                                 # walk backwards in time
+        t, same = xs
+        end = jnp.where(same, end_next, t)
+        return end, end
+
+    last = jnp.full((B,), T - 1)
+    _, ends = jax.lax.scan(back, last, (jnp.arange(T - 1), same_as_next), reverse=True)
+    return jnp.concatenate([ends, last[None]], axis=0)
+
+
+def sample_future_indices(key, episode_id, gamma):
+    """Future time index t' for every (t, column). episode_id: (T, B) ints -> (T, B) ints.
+
+    P(t' = t + k) is proportional to gamma^(k-1) for k = 1 .. L, where L = steps left in
+    the same episode (a geometric Geom(1 - gamma) truncated at the episode's and the
+    buffer's end), sampled by inverting the truncated CDF  P(k' <= k) = (1 - gamma^k) / (1 - gamma^L).
+    Where no later step of the episode exists (L = 0), t' = t.
+    """
+    if not 0.0 < float(gamma) < 1.0:
+        raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
+    if episode_id.ndim != 2 or not jnp.issubdtype(episode_id.dtype, jnp.integer):
+        raise ValueError(f"episode_id must be an integer array (T, B), got {episode_id.dtype} {episode_id.shape}")
+    T, B = episode_id.shape
+    t = jnp.arange(T)[:, None]                              # (T, 1)
+    steps_left = episode_ends(episode_id) - t               # (T, B), L >= 0
+    u = jax.random.uniform(key, (T, B))
+    k = jnp.ceil(jnp.log1p(-u * (1.0 - gamma**steps_left)) / jnp.log(gamma))
+    k = jnp.clip(k, 1, jnp.maximum(steps_left, 1)).astype(episode_id.dtype)
+    return jnp.where(steps_left > 0, t + k, t)
+
+
+# ----------------------------------------------------------------------------------------
+# 5. The actor pi(a | o_i, g), one network shared by every agent
+# ----------------------------------------------------------------------------------------
+CRITIC_ACTIONS = ("relaxed", "softmax", "onehot")
+
+
+class ActorOut(NamedTuple):
+    action: jax.Array         # what the environment executes: (B,) ints or (B, dim) floats
+    critic_action: jax.Array  # what the critic sees and the buffer stores: (B, action_dim)
+    log_prob: jax.Array       # (B,) log pi(a | o, g); for discrete actions its exact mean
+
+
+def mask_logits(logits, mask):
+    """Invalid actions get a logit of -1e9 (not -inf, which would make 0 * log 0 = nan)."""
+    return logits if mask is None or mask.shape[-1] == 0 else jnp.where(mask, logits, -1e9)
+
+
+def gumbel_softmax(key, logits, tau=1.0):
+    """Straight-through Gumbel-softmax. logits: (B, n) -> (hard, soft), both (B, n).
+
+    soft = softmax((logits + Gumbel noise) / tau) is the relaxed sample; hard is the one-hot
+    of its argmax (an exact sample of softmax(logits)) whose gradient is the gradient of soft.
+    """
+    soft = jax.nn.softmax((logits + jax.random.gumbel(key, logits.shape)) / tau, axis=-1)
+    hard = jax.nn.one_hot(jnp.argmax(soft, axis=-1), logits.shape[-1])
+    return soft + jax.lax.stop_gradient(hard - soft), soft
+
+
+def discrete_head(key, out, mask, config: Config, deterministic=False):
+    """Actor output (B, n) logits -> ActorOut. The critic sees `config.critic_action`:
+
+    relaxed  the relaxed sample softmax((logits + g) / tau) whose argmax is executed (the paper)
+    softmax  the noise-free softmax(logits)
+    onehot   the executed one-hot, straight-through in the actor loss (the paper's "conventional")
+    """
+    logits = mask_logits(out, mask)
+    hard, soft = gumbel_softmax(key, logits, config.tau)
+    probs = jax.nn.softmax(logits, axis=-1)
+    seen = {"relaxed": soft, "softmax": probs, "onehot": hard}[config.critic_action]
+    action = jnp.argmax(logits if deterministic else soft, axis=-1)
+    log_prob = (probs * jax.nn.log_softmax(logits, axis=-1)).sum(-1)  # E_pi[log pi], exact
+    return ActorOut(action, seen, log_prob)
+
+
+def tanh_gaussian_head(key, out, mask, config: Config, deterministic=False):
+    """Actor output (B, 2 dim) = mean, log std -> ActorOut with a = tanh(u), u ~ N(mean, std)."""
+    mean, log_std = jnp.split(out, 2, axis=-1)
+    log_std = jnp.clip(log_std, -5.0, 2.0)
+    u = mean if deterministic else mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
+    a = jnp.tanh(u)
+    gauss = -0.5 * (((u - mean) / jnp.exp(log_std)) ** 2 + 2 * log_std + jnp.log(2 * jnp.pi))
+    log_prob = (gauss - jnp.log(1.0 - a**2 + 1e-6)).sum(-1)  # change of variables through tanh
+    return ActorOut(a, a, log_prob)
+
+
+def default_head(action_spec):
+    return discrete_head if action_spec.kind == "discrete" else tanh_gaussian_head
+
+
+def act(params, key, obs, goal, mask, config: Config, head, deterministic=False):
+    """pi(a | o, g) for a batch of agents. obs: (B, obs_dim), goal: (B, goal_dim) -> ActorOut."""
+    out = mlp(params["actor"], jnp.concatenate([obs, goal], axis=-1))
+    return head(key, out, mask, config, deterministic)
+
+
+# ----------------------------------------------------------------------------------------
+# 6. Losses and one gradient step (actor and alpha, then the critic, on one minibatch)
+# ----------------------------------------------------------------------------------------
+class Batch(NamedTuple):
+    obs: jax.Array     # (B, obs_dim)     o_t of one agent
+    action: jax.Array  # (B, action_dim)  the (soft) action that agent took, as stored
+    mask: jax.Array    # (B, n)           valid actions at o_t; (B, 0) when there is no mask
+    goal: jax.Array    # (B, goal_dim)    m_g(o^{1:N}_{t + Delta}), the relabeled future goal
+
+
+class Pieces(NamedTuple):
+    """The parts an exercise replaces; make_train wires them into the loop."""
+    loss_fn: Callable        # infonce_loss(logits, kind, logsumexp_penalty) -> scalar
+    relabel: Callable        # sample_future_indices(key, episode_id, gamma) -> (T, C)
+    m_g: Callable            # goal map: joint obs (N, obs_dim) -> (goal_dim,) or (N, goal_dim)
+    g_star: jax.Array        # (goal_dim,) the commanded goal, used only when acting
+    head: Callable           # action head: (key, actor output, mask, config, deterministic)
+    target_entropy: float    # what alpha steers the policy's entropy towards
+
+
+def critic_loss(critic_params, batch: Batch, config: Config, loss_fn=infonce_loss):
+    """InfoNCE over the batch's B x B energy matrix; the diagonal holds the positive pairs."""
+    logits = energy(phi(critic_params, batch.obs, batch.action), psi(critic_params, batch.goal))
+    loss = loss_fn(logits, config.loss_kind, config.logsumexp_penalty)
+    accuracy = jnp.mean(jnp.argmax(logits, axis=1) == jnp.arange(logits.shape[0]))
+    return loss, {"critic_loss": loss, "critic_accuracy": accuracy}
+
+
+def actor_loss(actor_params, params, key, batch: Batch, config: Config, head):
+    """E[alpha log pi(a | o, g) - f(o, a, g)], a ~ pi fresh and differentiable, g relabeled."""
+    out = act({**params, "actor": actor_params}, key, batch.obs, batch.goal, batch.mask, config, head)
+    f = critic_f(params, batch.obs, out.critic_action, batch.goal)   # (B,)
+    alpha = jnp.exp(jax.lax.stop_gradient(params["log_alpha"]))
+    return jnp.mean(alpha * out.log_prob - f), -jnp.mean(out.log_prob)
+
+
+def alpha_loss(log_alpha, entropy, target_entropy):
+    """SAC's temperature loss: alpha grows when the entropy falls below its target."""
+    return jnp.exp(log_alpha) * jax.lax.stop_gradient(entropy - target_entropy)
+
+
+OPTIMIZER = optax.adam  # one Adam over all parameters: elementwise, so the same as three
+
+
+class TrainState(NamedTuple):
+    params: dict
+    opt_state: Any
+
+
+def update_step(state: TrainState, batch: Batch, key, config: Config, pieces: Pieces):
+    """One gradient step of actor, alpha and critic, all from the same parameters and batch."""
+    params = state.params
+    (a_loss, entropy), g_actor = jax.value_and_grad(actor_loss, has_aux=True)(
+        params["actor"], params, key, batch, config, pieces.head)
+    g_alpha = jax.grad(alpha_loss)(params["log_alpha"], entropy, pieces.target_entropy)
+    critic_params = {"phi": params["phi"], "psi": params["psi"]}
+    (_, info), g_critic = jax.value_and_grad(critic_loss, has_aux=True)(
+        critic_params, batch, config, pieces.loss_fn)
+    grads = {"actor": g_actor, "log_alpha": g_alpha, **g_critic}
+    updates, opt_state = OPTIMIZER(config.lr).update(grads, state.opt_state, params)
+    info.update(actor_loss=a_loss, entropy=entropy, alpha=jnp.exp(params["log_alpha"]))
+    return TrainState(optax.apply_updates(params, updates), opt_state), info
+
+
+# ----------------------------------------------------------------------------------------
+# 7. Trajectory replay buffer: (time, column, ...) with column = env x agent, oldest first
+# ----------------------------------------------------------------------------------------
+class Transition(NamedTuple):
+    obs: jax.Array         # (..., obs_dim)
+    action: jax.Array      # (..., action_dim) the critic's view of the action
+    mask: jax.Array        # (..., n) valid actions, (..., 0) without a mask
+    goal: jax.Array        # (..., goal_dim) m_g of this step's joint observation
+    episode_id: jax.Array  # (...,) int32, counts episodes per environment
+
+
+class Buffer(NamedTuple):
+    data: Transition       # leaves (max_size, C, ...); the newest `size` rows are at the end
+    size: jax.Array        # rows filled so far
+
+
+def init_buffer(max_size, example: Transition):
+    """An empty buffer; example has leaves (C, ...). Unfilled rows carry episode id -1."""
+    data = jax.tree.map(lambda x: jnp.zeros((max_size, *x.shape), x.dtype), example)
+    return Buffer(data._replace(episode_id=jnp.full_like(data.episode_id, -1)), jnp.array(0))
+
+
+def add_to_buffer(buffer: Buffer, chunk: Transition):
+    """Append a rollout chunk with leaves (U, C, ...), dropping the U oldest rows (FIFO).
+
+    Keeping rows in time order lets relabeling walk forward in time without wrap-around.
+    """
+    U, max_size = chunk.episode_id.shape[0], buffer.data.episode_id.shape[0]
+    data = jax.tree.map(lambda old, new: jnp.concatenate([old[U:], new]), buffer.data, chunk)
+    return Buffer(data, jnp.minimum(buffer.size + U, max_size))
+
+
+def sample_batch(key, buffer: Buffer, future, batch_size):
+    """Uniform (t, column) pairs from the filled rows, each with its future goal at future[t, c]."""
+    T, C = buffer.data.episode_id.shape
+    k_t, k_c = jax.random.split(key)
+    t = jax.random.randint(k_t, (batch_size,), T - buffer.size, T)
+    c = jax.random.randint(k_c, (batch_size,), 0, C)
+    d = buffer.data
+    return Batch(d.obs[t, c], d.action[t, c], d.mask[t, c], d.goal[future[t, c], c])
+
+
+def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces: Pieces):
+    """Relabel the whole buffer once, then `updates_per_epoch` steps on fresh minibatches."""
+    k_future, k_steps = jax.random.split(key)
+    future = pieces.relabel(k_future, buffer.data.episode_id, config.gamma)  # (T, C)
+
+    def one_step(state, k):
+        k_batch, k_update = jax.random.split(k)
+        batch = sample_batch(k_batch, buffer, future, config.batch_size)
+        return update_step(state, batch, k_update, config, pieces)
+
+    keys = jax.random.split(k_steps, config.updates_per_epoch)
+    state, info = jax.lax.scan(one_step, state, keys)
+    return state, jax.tree.map(jnp.mean, info)
+
+
+# ----------------------------------------------------------------------------------------
+# 8. The loop: collect with the commanded goal, store, relabel, update, evaluate
+# ----------------------------------------------------------------------------------------
+class BatchedEnv(NamedTuple):
+    """`num_envs` environments behind one reset / step / action_mask, all batched."""
+    reset: Callable        # key -> (obs (E, N, obs_dim), state)
+    step: Callable         # key, state, actions (E, N, ...) -> (obs, state, done (E,), info)
+    action_mask: Callable  # state -> (E, N, n) bool, (E, N, 0) without a mask
+    is_jax: bool = True    # False: numpy on the host, stepped from a Python loop
+
+
+def batched(env, num_envs):
+    """JAX envs are vmapped here; host (numpy) envs batch themselves via env.batched(num_envs)."""
+    if not env.is_jax:
+        return env.batched(num_envs)
+    return BatchedEnv(
+        reset=lambda key: jax.vmap(env.reset)(jax.random.split(key, num_envs)),
+        step=lambda key, s, a: jax.vmap(env.step)(jax.random.split(key, num_envs), s, a),
+        action_mask=jax.vmap(env.action_mask))
+
+
+class Runner(NamedTuple):
+    env_state: Any
+    obs: jax.Array         # (E, N, obs_dim)
+    episode_id: jax.Array  # (E,) int32
+
+
+def rollout_step(envs: BatchedEnv, params, config, pieces: Pieces, deterministic, runner, key):
+    """All agents of all environments act on the commanded goal g*; one env step."""
+    E, N, obs_dim = runner.obs.shape
+    k_act, k_env = jax.random.split(key)
+    mask = jnp.asarray(envs.action_mask(runner.env_state))             # (E, N, n)
+    g_star = jnp.broadcast_to(pieces.g_star, (E * N, pieces.g_star.shape[-1]))
+    out = act_jit(params, k_act, runner.obs.reshape(E * N, obs_dim), g_star,
+                  mask.reshape(E * N, -1), config, pieces.head, deterministic)
+    actions = out.action.reshape(E, N, *out.action.shape[1:])
+    obs, env_state, done, info = envs.step(k_env, runner.env_state, actions)
+    achieved = jax.vmap(pieces.m_g)(runner.obs)                         # (E, [N,] goal_dim)
+    achieved = achieved if achieved.ndim == 3 else achieved[:, None]
+    transition = Transition(
+        runner.obs, out.critic_action.reshape(E, N, -1), mask,
+        jnp.broadcast_to(achieved, (E, N, achieved.shape[-1])),
+        jnp.broadcast_to(runner.episode_id[:, None], (E, N)))
+    runner = Runner(env_state, jnp.asarray(obs), runner.episode_id + jnp.asarray(done, jnp.int32))
+    return runner, (transition, jnp.asarray(done), jnp.asarray(info["success"]))
+
+
+act_jit = jax.jit(act, static_argnames=("config", "head", "deterministic"))
+
+
+def rollout(envs, params, config, pieces, deterministic, runner, key, length):
+    """`length` steps: inside lax.scan for JAX envs, a Python loop for host envs."""
+    step = lambda r, k: rollout_step(envs, params, config, pieces, deterministic, r, k)
+    keys = jax.random.split(key, length)
+    if envs.is_jax:
+        return jax.lax.scan(step, runner, keys)
+    outs = []
+    for k in keys:
+        runner, out = step(runner, k)
+        outs.append(out)
+    return runner, jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+
+def collect(envs, config, pieces, params, runner, buffer, key):
+    """One epoch of data: unroll_length steps of every env, stored as (U, E x N) columns."""
+    runner, (tr, done, success) = rollout(envs, params, config, pieces, False, runner, key,
+                                          config.unroll_length)
+    U, E, N = tr.episode_id.shape
+    buffer = add_to_buffer(buffer, jax.tree.map(lambda x: x.reshape(U, E * N, *x.shape[3:]), tr))
+    episodes = done.sum()
+    return runner, buffer, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
+
+
+def evaluate_envs(envs, config, pieces, episode_limit, params, key):
+    """Success rate of the deterministic actor commanded g*, over the first episode of each env."""
+    k_reset, k_run = jax.random.split(key)
+    obs, state = envs.reset(k_reset)
+    runner = Runner(state, jnp.asarray(obs), jnp.zeros(obs.shape[0], jnp.int32))
+    _, (_, done, success) = rollout(envs, params, config, pieces, True, runner, k_run, episode_limit)
+    first_episode = (jnp.cumsum(done, axis=0) - done) == 0          # (L, E) up to the first done
+    return jnp.mean(jnp.any(success & done & first_episode, axis=0))
+
+
+def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future_indices,
+                m_g=None, g_star=None, head=None):
+    """The env's own goal map, commanded goal and action head, unless replaced; checked."""
+    g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
+    m_g = m_g or env.m_g
+    obs = batched(env, 1).reset(jax.random.PRNGKey(0))[0][0]     # (N, obs_dim) of one env
+    goal = jnp.asarray(m_g(jnp.asarray(obs)))
+    if g_star.ndim != 1 or goal.shape[-1] != g_star.shape[0]:
+        raise ValueError(f"g_star has shape {g_star.shape} but the goal map m_g returns goals of "
+                         f"shape {goal.shape}: the commanded goal must be a vector of the goal size")
+    spec = env.action_spec
+    target = config.target_entropy
+    if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
+        target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
+    return Pieces(loss_fn, relabel, m_g, g_star, head or default_head(spec), float(target))
+
+
+def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None = None, num_envs=None):
+    """Deterministic success rate on the commanded goal, e.g. evaluate(params, env, key)."""
+    pieces = pieces or make_pieces(env, config)
+    envs = batched(env, num_envs or config.eval_envs)
+    run = partial(evaluate_envs, envs, config, pieces, env.episode_limit)
+    return float((jax.jit(run) if env.is_jax else run)(params, key))
+
+
+def make_train(config: Config, env=None, **pieces):
+    """Wire an environment and the pieces into train(key) -> (params, metrics).
+
+    pieces: loss_fn, relabel, m_g, g_star, head (see Pieces); the rest comes from `env`,
+    which defaults to make_env(config.env). metrics: a dict of per-epoch lists.
+    """
+    check_config(config)
+    if env is None:
+        from minicrl.envs import make_env
+        env = make_env(config.env)
+    pieces = make_pieces(env, config, **pieces)
+    envs, eval_envs = batched(env, config.num_envs), batched(env, config.eval_envs)
+    jit = jax.jit if env.is_jax else (lambda f: f)
+    collect_fn = jit(partial(collect, envs, config, pieces))
+    update_fn = jax.jit(partial(update_epoch, config=config, pieces=pieces))
+    eval_fn = jit(partial(evaluate_envs, eval_envs, config, pieces, env.episode_limit))
+    steps_per_epoch = config.num_envs * config.unroll_length
+
+    def train(key):
+        k_init, k_reset, key = jax.random.split(key, 3)
+        obs, env_state = envs.reset(k_reset)
+        runner = Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
+        params = init_params(k_init, env.obs_dim, env.action_spec, pieces.g_star.shape[0], config)
+        state = TrainState(params, OPTIMIZER(config.lr).init(params))
+        columns = config.num_envs * env.num_agents
+        mask_size = jnp.asarray(envs.action_mask(env_state)).shape[-1]
+        buffer = init_buffer(config.max_replay, Transition(
+            jnp.zeros((columns, env.obs_dim)), jnp.zeros((columns, env.action_spec.size)),
+            jnp.zeros((columns, mask_size), bool), jnp.zeros((columns, pieces.g_star.shape[0])),
+            jnp.zeros(columns, jnp.int32)))
+        rows, start = [], time.perf_counter()
+        for epoch in range(1, config.num_epochs + 1):
+            key, k_collect, k_update, k_eval = jax.random.split(key, 4)
+            runner, buffer, row = collect_fn(state.params, runner, buffer, k_collect)
+            if int(buffer.size) >= config.min_replay:
+                state, info = update_fn(state, buffer, k_update)
+                check_finite(info, epoch)
+                row.update(info)
+            if epoch % config.eval_every == 0 or epoch == config.num_epochs:
+                row["eval_success"] = eval_fn(state.params, k_eval)
+            row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch,
+                   **{k: float(v) for k, v in row.items()}, "wall_time": time.perf_counter() - start}
+            rows.append(row)
+            if config.verbose and (epoch % config.eval_every == 0 or epoch == config.num_epochs):
+                print(progress_line(row), flush=True)
+        names = list(dict.fromkeys(k for row in rows for k in row))
+        return state.params, {k: [row.get(k, math.nan) for row in rows] for k in names}
+
+    return train
+
+
+def check_finite(info, epoch):
+    """Stop at the first non-finite loss with a sentence, not a wall of nan metrics."""
+    for name, value in info.items():
+        if not np.isfinite(float(value)):
+            raise FloatingPointError(
+                f"{name} became {float(value)} at epoch {epoch}: lower the learning rate (lr), "
+                f"check observations and goals for nan, or raise logsumexp_penalty")
+
+
+def progress_line(row):
+    get = lambda k: row.get(k, math.nan)
+    return (f"epoch {row['epoch']:4d} | env steps {row['env_steps']:8d} | "
+            f"{row['env_steps'] / row['wall_time']:7.0f} steps/s | eval success {get('eval_success'):.2f} | "
+            f"train success {get('train_success'):.2f} | critic loss {get('critic_loss'):.3f} "
+            f"acc {get('critic_accuracy'):.2f} | entropy {get('entropy'):.2f} alpha {get('alpha'):.3f}")
+
+
+# ----------------------------------------------------------------------------------------
+# 9. Saving and loading parameters (.npz, one array per leaf, named by its path)
+# ----------------------------------------------------------------------------------------
+def save(path, params):
+    """Write a parameter pytree (dicts, lists, arrays) to `path` as .npz."""
+    leaves = jax.tree_util.tree_flatten_with_path(params)[0]
+    name = lambda p: "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in p)
+    np.savez(path, **{name(p): np.asarray(x) for p, x in leaves})
+
+
+def load(path):
+    """Read what `save` wrote: the same nested dicts and lists of jnp arrays."""
+    tree = {}
+    with np.load(path) as f:
+        for name in f.files:
+            *parents, leaf = name.split("/")
+            node = tree
+            for part in parents:
+                node = node.setdefault(part, {})
+            node[leaf] = jnp.asarray(f[name])
+
+    def rebuild(node):  # dicts whose keys are 0, 1, ... were lists
+        if not isinstance(node, dict):
+            return node
+        if node and all(k.isdigit() for k in node):
+            return [rebuild(node[str(i)]) for i in range(len(node))]
+        return {k: rebuild(v) for k, v in node.items()}
+
+    return rebuild(tree)
