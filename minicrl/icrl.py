@@ -1,7 +1,8 @@
 """Independent Contrastive RL (ICRL), in one file you can read top to bottom.
 
-The method is Section 4 and Algorithm 1 of the paper in ``shared/seed`` ("Self-supervised
-multi-agent goal reaching"); hyperparameters are its Appendix C, discrete actions Appendix D.
+The method is Section 4 and Algorithm 1 of "Self-Supervised Goal-Reaching Results in
+Multi-Agent Cooperation and Exploration"; hyperparameters are its Appendix C, discrete
+actions its Appendix D.
 No reward is used anywhere. The pieces, in the order of the algorithm box:
 
     1. networks    init_mlp, mlp                LayerNorm + swish MLPs as plain functions
@@ -38,7 +39,7 @@ class Config:
     seed: int = 0
     num_envs: int = 64              # environments collecting in parallel
     unroll_length: int = 16         # env steps per environment per epoch
-    num_epochs: int = 150           # one epoch = collect, then `updates_per_epoch` gradient steps
+    num_epochs: int = 300           # one epoch = collect, then `updates_per_epoch` gradient steps
     updates_per_epoch: int = 16
     batch_size: int = 256           # positive pairs per InfoNCE batch (the paper: 256)
     gamma: float = 0.9              # discount of the occupancy the critic learns (paper: 0.99)
@@ -54,6 +55,7 @@ class Config:
     tau: float = 1.0                # Gumbel-softmax temperature
     eval_envs: int = 64             # environments of one deterministic evaluation
     eval_every: int = 5             # epochs between evaluations
+    max_seconds: float | None = None  # stop after this much wall time (lectures, benchmarks)
     verbose: bool = True            # print one line per evaluation
 
 
@@ -559,8 +561,11 @@ def make_train(config: Config, env=None, **pieces):
             row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch,
                    **{k: float(v) for k, v in row.items()}, "wall_time": time.perf_counter() - start}
             rows.append(row)
+            out_of_time = config.max_seconds is not None and row["wall_time"] >= config.max_seconds
             if config.verbose and (epoch % config.eval_every == 0 or epoch == config.num_epochs):
                 print(progress_line(row), flush=True)
+            if out_of_time:
+                break
         names = list(dict.fromkeys(k for row in rows for k in row))
         return state.params, {k: [row.get(k, math.nan) for row in rows] for k in names}
 
@@ -569,11 +574,11 @@ def make_train(config: Config, env=None, **pieces):
 
 def check_finite(info, epoch):
     """Stop at the first non-finite loss with a sentence, not a wall of nan metrics."""
-    for name, value in info.items():
-        if not np.isfinite(float(value)):
-            raise FloatingPointError(
-                f"{name} became {float(value)} at epoch {epoch}: lower the learning rate (lr), "
-                f"check observations and goals for nan, or raise logsumexp_penalty")
+    bad = [f"{name} = {float(v)}" for name, v in info.items() if not np.isfinite(float(v))]
+    if bad:
+        raise FloatingPointError(
+            f"{', '.join(bad)} at epoch {epoch}: lower the learning rate (lr), check "
+            f"observations and goals for nan, or raise logsumexp_penalty")
 
 
 def progress_line(row):

@@ -1,0 +1,84 @@
+"""Pictures of a run: learning curves and an animation of the agents (matplotlib only)."""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import matplotlib
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib import animation
+
+from minicrl import icrl
+
+
+def smooth(values, window=5):
+    """Running mean over the last `window` finite values (deterministic evaluation is noisy)."""
+    values = np.asarray(values, float)
+    out = np.full_like(values, np.nan)
+    finite = np.flatnonzero(np.isfinite(values))
+    for n, i in enumerate(finite):
+        out[i] = values[finite[max(0, n - window + 1): n + 1]].mean()
+    return out
+
+
+def learning_curve(metrics, path=None, title="ICRL"):
+    """Success (deterministic evaluation and training episodes) and critic statistics against
+    environment steps. metrics: the dict train() returns. Saves to `path` if given."""
+    steps = np.asarray(metrics["env_steps"])
+    fig, (ax_s, ax_c) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ev = np.asarray(metrics.get("eval_success", [math.nan] * len(steps)), float)
+    shown = np.isfinite(ev)
+    ax_s.plot(steps[shown], ev[shown], color="tab:blue", alpha=0.3, label="eval (deterministic)")
+    ax_s.plot(steps[shown], smooth(ev)[shown], color="tab:blue", label="eval, running mean")
+    ax_s.plot(steps, metrics["train_success"], color="tab:orange", alpha=0.7, label="training episodes")
+    ax_s.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
+    ax_s.legend(loc="lower right", fontsize=8)
+    if "critic_loss" in metrics:
+        ax_c.plot(steps, metrics["critic_loss"], color="tab:green", label="critic loss")
+        ax_c.set(xlabel="environment steps", ylabel="InfoNCE loss", title="critic")
+        twin = ax_c.twinx()
+        twin.plot(steps, metrics["entropy"], color="tab:red", alpha=0.7, label="policy entropy")
+        twin.set_ylabel("entropy (nats)")
+        lines = ax_c.get_lines() + twin.get_lines()
+        ax_c.legend(lines, [line.get_label() for line in lines], loc="upper right", fontsize=8)
+    fig.tight_layout()
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+def grid_episodes(env, params, key, config=icrl.Config(), pieces=None, episodes=3):
+    """Agents' cells (steps, N, 2) along the first `episodes` deterministic episodes of one env."""
+    pieces = pieces or icrl.make_pieces(env, config)
+    envs = icrl.batched(env, 1)
+    obs, state = envs.reset(key)
+    runner = icrl.Runner(state, obs, jnp.zeros(1, jnp.int32))
+    _, (tr, done, _) = icrl.rollout(envs, params, config, pieces, True, runner, key,
+                                    episodes * env.episode_limit)
+    ends = np.flatnonzero(np.asarray(done[:, 0]))
+    length = ends[episodes - 1] + 1 if len(ends) >= episodes else len(done)
+    cells = np.asarray(jnp.argmax(tr.obs[:length, 0, :, : env.num_cells], axis=-1))  # (L, N)
+    return np.stack(np.divmod(cells, env.shape[1]), axis=-1)
+
+
+def animate_grid(env, positions, path=None, fps=4):
+    """A GIF of agents (coloured dots) moving through walls (black) to targets (stars)."""
+    fig, ax = plt.subplots(figsize=(3.6, 3.6 * env.shape[0] / env.shape[1]))
+    ax.imshow(env.walls, cmap="Greys", vmin=0, vmax=1.3)
+    ax.scatter(env.targets[:, 1], env.targets[:, 0], marker="*", s=260, color="gold", edgecolor="k")
+    colors = matplotlib.colormaps["tab10"](np.arange(env.num_agents))
+    dots = ax.scatter(positions[0, :, 1], positions[0, :, 0], s=160, c=colors, edgecolor="k")
+    ax.set_xticks([]), ax.set_yticks([])
+
+    def frame(i):
+        dots.set_offsets(positions[i][:, ::-1])
+        ax.set_title(f"step {i}")
+        return (dots,)
+
+    anim = animation.FuncAnimation(fig, frame, frames=len(positions), interval=1000 // fps, blit=False)
+    if path is not None:
+        anim.save(path, writer=animation.PillowWriter(fps=fps))
+    plt.close(fig)
+    return anim

@@ -1,0 +1,72 @@
+"""Learning tests: train ICRL for real (small, seeded) and check success against thresholds.
+
+Budgets are in epochs, never seconds; benchmarks/grid.py reports the wall-clock figures.
+"""
+import math
+
+import jax
+import numpy as np
+import pytest
+
+from minicrl import icrl
+from minicrl.envs import make_env
+
+
+def train(**overrides):
+    config = icrl.Config(**{"eval_every": 10, "verbose": False, **overrides})
+    return icrl.make_train(config)(jax.random.PRNGKey(config.seed))
+
+
+def evals(metrics):
+    return np.array([v for v in metrics["eval_success"] if not math.isnan(v)])
+
+
+@pytest.mark.learning
+def test_maze_is_solved_without_reward():
+    params, metrics = train(env="grid:maze", num_epochs=250)
+    ev = evals(metrics)
+    final = icrl.evaluate(params, make_env("grid:maze"), jax.random.PRNGKey(123), num_envs=256)
+    assert ev[:2].max() < 0.5, f"the untrained policy already succeeds: {ev[:2]}"
+    assert max(final, ev[-1]) >= 0.9 and ev[-5:].mean() >= 0.75, (
+        f"maze success after 250 epochs: final {final:.2f}, last evaluations {ev[-5:]}")
+
+
+@pytest.mark.learning
+def test_two_agents_hold_both_switches():
+    params, metrics = train(env="grid:switches", num_epochs=200)
+    ev = evals(metrics)
+    final = icrl.evaluate(params, make_env("grid:switches"), jax.random.PRNGKey(123), num_envs=256)
+    assert ev[0] < 0.3, f"the untrained policy already succeeds: {ev[:2]}"
+    assert max(final, ev[-1]) >= 0.85 and ev[-5:].mean() >= 0.75, (
+        f"switches success after 200 epochs: final {final:.2f}, last evaluations {ev[-5:]}")
+
+
+def test_same_seed_same_result():
+    runs = [train(env="grid:switches", num_epochs=6, min_replay=16, eval_every=3) for _ in range(2)]
+    (p1, m1), (p2, m2) = runs
+    for name in m1:
+        if name != "wall_time":
+            np.testing.assert_array_equal(m1[name], m2[name], err_msg=f"metric {name} differs")
+    for a, b in zip(jax.tree.leaves(p1), jax.tree.leaves(p2)):
+        np.testing.assert_array_equal(a, b)
+    _, m3 = train(env="grid:switches", num_epochs=6, min_replay=16, eval_every=3, seed=1)
+    assert m3["critic_loss"] != m1["critic_loss"], "another seed gave the very same losses"
+
+
+def test_metrics_per_epoch():
+    _, metrics = train(env="grid:maze", num_epochs=4, min_replay=16, eval_every=2, unroll_length=8)
+    assert metrics["epoch"] == [1, 2, 3, 4]
+    assert metrics["env_steps"] == [64 * 8 * e for e in (1, 2, 3, 4)]
+    assert all(np.diff(metrics["wall_time"]) > 0)
+    assert math.isnan(metrics["critic_loss"][0]) and np.isfinite(metrics["critic_loss"][-1]), \
+        "training must wait for min_replay rows, then report losses"
+    assert math.isnan(metrics["eval_success"][0]) and not math.isnan(metrics["eval_success"][1])
+    for name in ("critic_accuracy", "actor_loss", "entropy", "alpha", "train_success", "episodes"):
+        assert name in metrics
+
+
+def test_nan_loss_is_named():
+    config = icrl.Config(env="grid:maze", num_epochs=3, min_replay=16, verbose=False)
+    nan_loss = lambda logits, kind, penalty: jax.numpy.nan * logits.sum()
+    with pytest.raises(FloatingPointError, match="critic_loss"):
+        icrl.make_train(config, loss_fn=nan_loss)(jax.random.PRNGKey(0))
