@@ -67,6 +67,8 @@ def check_config(config: Config) -> None:
                  "eval_every", "min_replay", "max_replay", "repr_dim"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
+    if config.unroll_length > config.max_replay:
+        raise ValueError(f"unroll_length ({config.unroll_length}) exceeds max_replay ({config.max_replay})")
     if config.min_replay > config.max_replay:
         raise ValueError(f"min_replay ({config.min_replay}) exceeds max_replay ({config.max_replay})")
     if config.loss_kind not in LOSS_KINDS:
@@ -92,6 +94,9 @@ def init_mlp(key, sizes):
 
 def mlp(layers, x):
     """Dense -> LayerNorm -> swish for each hidden layer, then a linear output. x: (..., in)."""
+    if x.shape[-1] != layers[0]["w"].shape[0]:
+        raise ValueError(f"this network takes inputs of {layers[0]['w'].shape[0]} features, got shape "
+                         f"{x.shape}: do the observation, action and goal sizes match the parameters?")
     for layer in layers[:-1]:
         x = x @ layer["w"] + layer["b"]
         mean, var = x.mean(-1, keepdims=True), x.var(-1, keepdims=True)
@@ -162,9 +167,10 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     symmetric forward + backward                       (the paper's Eq. 2)
     plus      logsumexp_penalty * mean_i (logsumexp_j F[i, j])^2
 
-    InfoNCE is unchanged when a row of F is shifted by a constant, so without a penalty the
-    scale of f drifts; the penalty pins each row's logsumexp near 0, which makes exp f a
-    normalised density (f ~ log occupancy). The paper's Eq. 2 writes the penalty as the plain
+    At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c(o, a): the discounted occupancy
+    over the goals' marginal p(g) in the data, up to a per-row constant that InfoNCE cannot
+    see. Without a penalty that constant drifts; the penalty pins each row's logsumexp near 0
+    (so c ~ -log B) and keeps f on one scale across rows. The paper's Eq. 2 writes the penalty as the plain
     sum of the row and column logsumexps with coefficient 0.01, its hyperparameter table says
     0.1, and its code (like JaxGCRL) squares the row logsumexp with 0.1. We follow the code:
     squared, row only, 0.1; a plain (unsquared) logsumexp would be unbounded below. Means,
@@ -275,7 +281,8 @@ def tanh_gaussian_head(key, out, mask, config: Config, deterministic=False):
     u = mean if deterministic else mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
     a = jnp.tanh(u)
     gauss = -0.5 * (((u - mean) / jnp.exp(log_std)) ** 2 + 2 * log_std + jnp.log(2 * jnp.pi))
-    log_prob = (gauss - jnp.log(1.0 - a**2 + 1e-6)).sum(-1)  # change of variables through tanh
+    # change of variables through tanh: log(1 - tanh(u)^2), in a form stable for large |u|
+    log_prob = (gauss - 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))).sum(-1)
     return ActorOut(a, a, log_prob)
 
 
@@ -313,7 +320,9 @@ def critic_loss(critic_params, batch: Batch, config: Config, loss_fn=infonce_los
     """InfoNCE over the batch's B x B energy matrix; the diagonal holds the positive pairs."""
     logits = energy(phi(critic_params, batch.obs, batch.action), psi(critic_params, batch.goal))
     loss = loss_fn(logits, config.loss_kind, config.logsumexp_penalty)
-    accuracy = jnp.mean(jnp.argmax(logits, axis=1) == jnp.arange(logits.shape[0]))
+    # A hit is any goal equal to the true one: duplicates of a goal are not the critic's error.
+    guess = batch.goal[jnp.argmax(logits, axis=1)]
+    accuracy = jnp.mean(jnp.all(guess == batch.goal, axis=-1))
     return loss, {"critic_loss": loss, "critic_accuracy": accuracy}
 
 
@@ -381,7 +390,7 @@ def add_to_buffer(buffer: Buffer, chunk: Transition):
     Keeping rows in time order lets relabeling walk forward in time without wrap-around.
     """
     U, max_size = chunk.episode_id.shape[0], buffer.data.episode_id.shape[0]
-    data = jax.tree.map(lambda old, new: jnp.concatenate([old[U:], new]), buffer.data, chunk)
+    data = jax.tree.map(lambda old, new: jnp.concatenate([old, new])[-max_size:], buffer.data, chunk)
     return Buffer(data, jnp.minimum(buffer.size + U, max_size))
 
 
@@ -437,6 +446,9 @@ class Runner(NamedTuple):
     episode_id: jax.Array  # (E,) int32
 
 
+act_jit = jax.jit(act, static_argnames=("config", "head", "deterministic"))  # host loops call it
+
+
 def rollout_step(envs: BatchedEnv, params, config, pieces: Pieces, deterministic, runner, key):
     """All agents of all environments act on the commanded goal g*; one env step."""
     E, N, obs_dim = runner.obs.shape
@@ -455,9 +467,6 @@ def rollout_step(envs: BatchedEnv, params, config, pieces: Pieces, deterministic
         jnp.broadcast_to(runner.episode_id[:, None], (E, N)))
     runner = Runner(env_state, jnp.asarray(obs), runner.episode_id + jnp.asarray(done, jnp.int32))
     return runner, (transition, jnp.asarray(done), jnp.asarray(info["success"]))
-
-
-act_jit = jax.jit(act, static_argnames=("config", "head", "deterministic"))
 
 
 def rollout(envs, params, config, pieces, deterministic, runner, key, length):
@@ -596,7 +605,8 @@ def save(path, params):
     """Write a parameter pytree (dicts, lists, arrays) to `path` as .npz."""
     leaves = jax.tree_util.tree_flatten_with_path(params)[0]
     name = lambda p: "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in p)
-    np.savez(path, **{name(p): np.asarray(x) for p, x in leaves})
+    with open(path, "wb") as f:  # a file object, so np.savez keeps the name as given
+        np.savez(f, **{name(p): np.asarray(x) for p, x in leaves})
 
 
 def load(path):

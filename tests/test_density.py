@@ -41,7 +41,7 @@ TWO_ROOMS = (  # 7 x 7 inside its walls, two rooms joined by a one-cell door, no
 
 CONFIG = icrl.Config(hidden=(64, 64), batch_size=256, lr=1e-3, gamma=0.9, updates_per_epoch=16)
 SEED = 0
-NUM_UPDATES = 3000
+NUM_UPDATES = 3200  # 200 epochs of 16 updates
 NUM_ENVS, NUM_STEPS, MAX_STEPS = 64, 400, 200
 
 
@@ -57,8 +57,6 @@ def collect_random_buffer(env: GridEnv, key, num_envs=NUM_ENVS, num_steps=NUM_ST
     if env.num_agents != 1:
         raise ValueError("collect_random_buffer expects a single-agent environment")
     num_actions = env.action_spec.size
-    k_reset, k_run = jax.random.split(key)
-    obs, state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))      # (E, 1, obs_dim)
 
     def step(carry, k):
         obs, state, episode_id = carry
@@ -74,11 +72,16 @@ def collect_random_buffer(env: GridEnv, key, num_envs=NUM_ENVS, num_steps=NUM_ST
             episode_id=episode_id)                                              # (E,)
         return (next_obs, next_state, episode_id + done.astype(jnp.int32)), transition
 
-    carry = (obs, state, jnp.zeros(num_envs, jnp.int32))
-    _, chunk = jax.lax.scan(step, carry, jax.random.split(k_run, num_steps))  # leaves (U, E, ...)
-    example = jax.tree.map(lambda x: x[0], chunk)
-    buffer = icrl.init_buffer(num_steps, example)
-    return icrl.add_to_buffer(buffer, chunk)
+    @jax.jit
+    def run(key):
+        k_reset, k_run = jax.random.split(key)
+        obs, state = jax.vmap(env.reset)(jax.random.split(k_reset, num_envs))  # (E, 1, obs_dim)
+        carry = (obs, state, jnp.zeros(num_envs, jnp.int32))
+        _, chunk = jax.lax.scan(step, carry, jax.random.split(k_run, num_steps))  # (U, E, ...)
+        buffer = icrl.init_buffer(num_steps, jax.tree.map(lambda x: x[0], chunk))
+        return icrl.add_to_buffer(buffer, chunk)
+
+    return run(key)
 
 
 def init_critic(key, env: GridEnv, config: icrl.Config):
@@ -96,46 +99,55 @@ def train_critic(buffer: icrl.Buffer, key, critic, config: icrl.Config, num_upda
     Everything runs in one jitted lax.scan. Also counts the relabeled goals of every
     relabeling (all filled rows, which sample_batch draws from uniformly): their
     frequencies are the goal marginal p(g) that the InfoNCE optimum divides by.
+    num_updates is rounded up to whole epochs.
     Returns (critic, goal_counts (goal_dim,), info with per-epoch mean loss and accuracy).
     """
     num_epochs = -(-num_updates // config.updates_per_epoch)
     optimizer = icrl.OPTIMIZER(config.lr)
     T, C = buffer.data.episode_id.shape
-    filled = jnp.arange(T) >= T - buffer.size                                   # (T,)
 
-    def update(carry, k, future):
+    def update(carry, k, buffer, future):
         critic, opt_state = carry
         batch = icrl.sample_batch(k, buffer, future, config.batch_size)
         (_, info), grads = jax.value_and_grad(icrl.critic_loss, has_aux=True)(critic, batch, config)
         updates, opt_state = optimizer.update(grads, opt_state, critic)
         return (optax.apply_updates(critic, updates), opt_state), info
 
-    def epoch(carry, k):
+    def epoch(buffer, carry, k):
         train_state, counts = carry
         k_future, k_steps = jax.random.split(k)
         future = icrl.sample_future_indices(k_future, buffer.data.episode_id, config.gamma)
         goals = buffer.data.goal[future, jnp.arange(C)[None, :]]                # (T, C, goal_dim)
+        filled = jnp.arange(T) >= T - buffer.size                               # (T,)
         counts = counts + (goals * filled[:, None, None]).sum((0, 1))
         keys = jax.random.split(k_steps, config.updates_per_epoch)
-        train_state, info = jax.lax.scan(lambda s, kk: update(s, kk, future), train_state, keys)
+        step = lambda s, kk: update(s, kk, buffer, future)
+        train_state, info = jax.lax.scan(step, train_state, keys)
         return (train_state, counts), jax.tree.map(jnp.mean, info)
 
     @jax.jit
-    def run(critic, key):
+    def run(buffer, critic, key):  # the buffer is an argument, not a baked-in constant
         counts = jnp.zeros(buffer.data.goal.shape[-1])
         carry = ((critic, optimizer.init(critic)), counts)
-        ((critic, _), counts), info = jax.lax.scan(epoch, carry, jax.random.split(key, num_epochs))
+        keys = jax.random.split(key, num_epochs)
+        ((critic, _), counts), info = jax.lax.scan(lambda c, k: epoch(buffer, c, k), carry, keys)
         return critic, counts, info
 
-    return run(critic, key)
+    return run(buffer, critic, key)
 
 
 def relabeled_goal_counts(buffer: icrl.Buffer, key, gamma):
     """How often each goal is a relabeled future goal in one relabeling of the filled rows."""
     T, C = buffer.data.episode_id.shape
-    future = icrl.sample_future_indices(key, buffer.data.episode_id, gamma)   # (T, C)
-    goals = buffer.data.goal[future, jnp.arange(C)[None, :]]                  # (T, C, goal_dim)
-    return goals[T - int(buffer.size):].sum((0, 1))
+
+    @jax.jit
+    def count(buffer, key):
+        future = icrl.sample_future_indices(key, buffer.data.episode_id, gamma)  # (T, C)
+        goals = buffer.data.goal[future, jnp.arange(C)[None, :]]                 # (T, C, goal_dim)
+        filled = jnp.arange(T) >= T - buffer.size                                # (T,)
+        return (goals * filled[:, None, None]).sum((0, 1))
+
+    return count(buffer, key)
 
 
 def exact_occupancy(env: GridEnv, gamma):
@@ -155,7 +167,7 @@ def critic_logits(env: GridEnv, critic, free):
     obs = jnp.repeat(cells, A, axis=0)                                          # (S*A, H*W) s-major
     actions = jnp.tile(jnp.eye(A), (S, 1))                                      # (S*A, A)
     goals = jax.vmap(env.m_g)(cells[:, None])                                   # (S, goal_dim)
-    f = icrl.energy(icrl.phi(critic, obs, actions), icrl.psi(critic, goals))    # (S*A, S)
+    f = jax.jit(lambda c: icrl.energy(icrl.phi(c, obs, actions), icrl.psi(c, goals)))(critic)
     return np.asarray(f).reshape(S, A, S)
 
 
