@@ -170,11 +170,11 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c(o, a): the discounted occupancy
     over the goals' marginal p(g) in the data, up to a per-row constant that InfoNCE cannot
     see. Without a penalty that constant drifts; the penalty pins each row's logsumexp near 0
-    (so c ~ -log B) and keeps f on one scale across rows. The paper's Eq. 2 writes the penalty as the plain
-    sum of the row and column logsumexps with coefficient 0.01, its hyperparameter table says
-    0.1, and its code (like JaxGCRL) squares the row logsumexp with 0.1. We follow the code:
-    squared, row only, 0.1; a plain (unsquared) logsumexp would be unbounded below. Means,
-    not sums, so a learning rate carries over between batch sizes.
+    (so c ~ -log B) and keeps f on one scale across rows. The paper's Eq. 2 writes the
+    penalty as the plain sum of the row and column logsumexps with coefficient 0.01, its
+    hyperparameter table says 0.1, and its code (like JaxGCRL) squares the row logsumexp
+    with 0.1. We follow the code (squared, row only, 0.1): a plain logsumexp penalty would be
+    unbounded below. Means, not sums, so a learning rate carries over between batch sizes.
     """
     if logits.ndim != 2 or logits.shape[0] != logits.shape[1]:
         raise ValueError(f"infonce_loss expects a square (B, B) logits matrix, got shape {logits.shape}")
