@@ -732,8 +732,12 @@ def test_grid_reset_and_step_under_jit_and_vmap(name):
         np.testing.assert_array_equal(np.asarray(st.t), np.where(done, 0, prev_t + 1),
                                       err_msg="t counts steps and restarts at 0 on done")
     assert moved_somewhere, "random actions never moved an agent"
-    mask = jax.vmap(env.action_mask)(st)
-    assert mask.shape == (E, N, 0)
+    mask = np.asarray(jax.vmap(env.action_mask)(st))
+    assert mask.shape == (E, N, len(MOVES))
+    target = np.asarray(st.pos)[:, :, None, :] + MOVES[None, None]     # (E, N, 5, 2)
+    np.testing.assert_array_equal(mask, ~env.walls[target[..., 0], target[..., 1]],
+                                  err_msg="exactly the moves into a wall are masked")
+    assert mask[..., 0].all(), "staying is always allowed"
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)

@@ -22,11 +22,12 @@ class HostMaze:
     def batched(self, num_envs):
         reset = jax.jit(jax.vmap(self.env.reset))
         step = jax.jit(jax.vmap(self.env.step))
+        mask = jax.jit(jax.vmap(self.env.action_mask))
         to_numpy = lambda tree: jax.tree.map(np.asarray, tree)
         return icrl.BatchedEnv(
             reset=lambda key: to_numpy(reset(jax.random.split(key, num_envs))),
             step=lambda key, s, a: to_numpy(step(jax.random.split(key, num_envs), s, np.asarray(a))),
-            action_mask=lambda state: np.ones((num_envs, self.num_agents, 0), bool),
+            action_mask=lambda state: np.asarray(mask(state)),
             is_jax=False)
 
 

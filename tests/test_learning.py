@@ -21,12 +21,19 @@ def evals(metrics):
     return np.array([v for v in metrics["eval_success"] if not math.isnan(v)])
 
 
+def untrained_success(name):
+    """The deterministic success of freshly initialised parameters: what learning must beat."""
+    env = make_env(name)
+    params = icrl.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_spec, env.goal_dim, icrl.Config())
+    return icrl.evaluate(params, env, jax.random.PRNGKey(123), num_envs=256)
+
+
 @pytest.mark.learning
 def test_maze_is_solved_without_reward():
     params, metrics = train(env="grid:maze", num_epochs=250)
     ev = evals(metrics)
     final = icrl.evaluate(params, make_env("grid:maze"), jax.random.PRNGKey(123), num_envs=256)
-    assert ev[:2].max() < 0.5, f"the untrained policy already succeeds: {ev[:2]}"
+    assert untrained_success("grid:maze") < 0.3, "the untrained policy already succeeds"
     assert max(final, ev[-1]) >= 0.9 and ev[-5:].mean() >= 0.75, (
         f"maze success after 250 epochs: final {final:.2f}, last evaluations {ev[-5:]}")
 
@@ -36,7 +43,7 @@ def test_two_agents_hold_both_switches():
     params, metrics = train(env="grid:switches", num_epochs=200)
     ev = evals(metrics)
     final = icrl.evaluate(params, make_env("grid:switches"), jax.random.PRNGKey(123), num_envs=256)
-    assert ev[0] < 0.3, f"the untrained policy already succeeds: {ev[:2]}"
+    assert untrained_success("grid:switches") < 0.3, "the untrained policy already succeeds"
     assert max(final, ev[-1]) >= 0.85 and ev[-5:].mean() >= 0.75, (
         f"switches success after 200 epochs: final {final:.2f}, last evaluations {ev[-5:]}")
 

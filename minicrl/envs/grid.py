@@ -1,7 +1,8 @@
 """Grid worlds in JAX: a single-agent maze and a two-agent switch task.
 
 Layouts are strings: '#' wall, '.' free, 'T' target (a cell the goal asks to be occupied).
-Agents move stay / up / right / down / left; walls block; agents may share a cell.
+Agents move stay / up / right / down / left; moves into a wall are masked (action_mask), so
+the policy never confuses "bump into a wall" with "stay"; agents may share a cell.
 
 Observation of agent i (one-hot, so an MLP learns these worlds in seconds):
     [own cell one-hot (H*W)]                                           single agent
@@ -160,8 +161,9 @@ class GridEnv:
         return obs, next_state, done, {"success": success}
 
     def action_mask(self, state):
-        """Every move is allowed (walls just block): an empty (N, 0) mask."""
-        return jnp.ones((self.num_agents, 0), bool)
+        """(N, 5) bool: moves into a wall are masked, so "bump a wall" never aliases "stay"."""
+        new = state.pos[:, None, :] + jnp.asarray(MOVES)[None]        # (N, 5, 2)
+        return ~jnp.asarray(self.walls)[new[..., 0], new[..., 1]]
 
     # ---- exact dynamics, for checking the critic (notebook 01) ----------------------
     def transition_tensor(self):
