@@ -28,7 +28,7 @@ from minicrl.envs import ActionSpec
 
 MOVES = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]])  # stay, up, right, down, left
 
-MAZE = (  # 7 x 7 inside its walls, two loops; the farthest cell is 14 steps from the target
+MAZE = (  # 7 x 7 inside its walls, two loops; the farthest cell is 16 steps from the target
     "#########",
     "#...#...#",
     "#.#.#.#.#",
