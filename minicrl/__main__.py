@@ -33,8 +33,8 @@ def run_training(config: icrl.Config, out: pathlib.Path, animate: bool):
     plots.learning_curve(metrics, out / "curve.png", title=f"ICRL on {config.env}")
     written = [out / "metrics.json", out / "params.npz", out / "curve.png"]
     if animate and config.env.startswith("grid:"):
-        positions = plots.grid_episodes(env, params, jax.random.PRNGKey(config.seed + 1), config)
-        plots.animate_grid(env, positions, out / "episode.gif")
+        positions, episode = plots.grid_episodes(env, params, jax.random.PRNGKey(config.seed + 1), config)
+        plots.animate_grid(env, positions, episode, out / "episode.gif")
         written.append(out / "episode.gif")
     final = [v for v in metrics["eval_success"] if not math.isnan(v)][-1]
     print(f"final evaluation success {final:.2f} after {metrics['env_steps'][-1]} env steps "

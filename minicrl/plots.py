@@ -50,7 +50,8 @@ def learning_curve(metrics, path=None, title="ICRL"):
 
 
 def grid_episodes(env, params, key, config=icrl.Config(), pieces=None, episodes=3):
-    """Agents' cells (steps, N, 2) along the first `episodes` deterministic episodes of one env."""
+    """Agents' cells (L, N, 2) along the first `episodes` deterministic episodes of one env,
+    and each frame's episode number (L,)."""
     pieces = pieces or icrl.make_pieces(env, config)
     envs = icrl.batched(env, 1)
     obs, state = envs.reset(key)
@@ -60,11 +61,12 @@ def grid_episodes(env, params, key, config=icrl.Config(), pieces=None, episodes=
     ends = np.flatnonzero(np.asarray(done[:, 0]))
     length = ends[episodes - 1] + 1 if len(ends) >= episodes else len(done)
     cells = np.asarray(jnp.argmax(tr.obs[:length, 0, :, : env.num_cells], axis=-1))  # (L, N)
-    return np.stack(np.divmod(cells, env.shape[1]), axis=-1)
+    return np.stack(np.divmod(cells, env.shape[1]), axis=-1), np.asarray(tr.episode_id[:length, 0, 0])
 
 
-def animate_grid(env, positions, path=None, fps=4):
-    """A GIF of agents (coloured dots) moving through walls (black) to targets (stars)."""
+def animate_grid(env, positions, episode, path=None, fps=4):
+    """A GIF of agents (coloured dots) moving through walls (grey) to targets (stars).
+    positions: (L, N, 2) cells; episode: (L,) the episode of each frame."""
     fig, ax = plt.subplots(figsize=(3.6, 3.6 * env.shape[0] / env.shape[1]))
     ax.imshow(env.walls, cmap="Greys", vmin=0, vmax=1.3)
     ax.scatter(env.targets[:, 1], env.targets[:, 0], marker="*", s=260, color="gold", edgecolor="k")
@@ -72,9 +74,11 @@ def animate_grid(env, positions, path=None, fps=4):
     dots = ax.scatter(positions[0, :, 1], positions[0, :, 0], s=160, c=colors, edgecolor="k")
     ax.set_xticks([]), ax.set_yticks([])
 
+    starts = np.searchsorted(episode, episode)  # first frame of each frame's episode
+
     def frame(i):
         dots.set_offsets(positions[i][:, ::-1])
-        ax.set_title(f"step {i}")
+        ax.set_title(f"episode {episode[i] + 1}, step {i - starts[i]}")
         return (dots,)
 
     anim = animation.FuncAnimation(fig, frame, frames=len(positions), interval=1000 // fps, blit=False)

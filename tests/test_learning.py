@@ -29,23 +29,17 @@ def untrained_success(name):
 
 
 @pytest.mark.learning
-def test_maze_is_solved_without_reward():
-    params, metrics = train(env="grid:maze", num_epochs=250)
+@pytest.mark.parametrize("name, epochs, threshold", [
+    ("grid:maze", 150, 0.9),       # one agent reaches the target cell
+    ("grid:switches", 200, 0.85),  # two agents hold both switches at once
+])
+def test_goal_is_reached_without_reward(name, epochs, threshold):
+    params, metrics = train(env=name, num_epochs=epochs)
     ev = evals(metrics)
-    final = icrl.evaluate(params, make_env("grid:maze"), jax.random.PRNGKey(123), num_envs=256)
-    assert untrained_success("grid:maze") < 0.3, "the untrained policy already succeeds"
-    assert max(final, ev[-1]) >= 0.9 and ev[-5:].mean() >= 0.75, (
-        f"maze success after 250 epochs: final {final:.2f}, last evaluations {ev[-5:]}")
-
-
-@pytest.mark.learning
-def test_two_agents_hold_both_switches():
-    params, metrics = train(env="grid:switches", num_epochs=200)
-    ev = evals(metrics)
-    final = icrl.evaluate(params, make_env("grid:switches"), jax.random.PRNGKey(123), num_envs=256)
-    assert untrained_success("grid:switches") < 0.3, "the untrained policy already succeeds"
-    assert max(final, ev[-1]) >= 0.85 and ev[-5:].mean() >= 0.75, (
-        f"switches success after 200 epochs: final {final:.2f}, last evaluations {ev[-5:]}")
+    final = icrl.evaluate(params, make_env(name), jax.random.PRNGKey(123), num_envs=256)
+    assert untrained_success(name) < 0.3, "the untrained policy already succeeds"
+    assert max(final, ev[-1]) >= threshold and ev[-5:].mean() >= 0.75, (
+        f"{name} success after {epochs} epochs: final {final:.2f}, last evaluations {ev[-5:]}")
 
 
 def test_same_seed_same_result():
