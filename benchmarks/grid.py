@@ -1,6 +1,7 @@
 """Learning speed on the grid worlds: wall time and env steps to reach 90% (and 95%)
-deterministic evaluation success, success at the time marks the foundation issue sets,
-and the final success over 256 evaluation environments. Prints `name: value` lines.
+deterministic evaluation success within each environment's budget (60 s maze, 180 s
+switches), and the success at the end of the budget over 256 evaluation environments.
+Prints `name: value` lines.
 
     python benchmarks/grid.py [--seeds 3]
 """

@@ -62,7 +62,7 @@ def main(argv=None):
     try:  # bad arguments end in one sentence, not a traceback
         env = make_env(args.env)
         if args.command == "eval":
-            params = icrl.load(args.params)
+            rate = icrl.evaluate(icrl.load(args.params), env, jax.random.PRNGKey(args.seed))
         else:
             config = icrl.Config(env=args.env, seed=args.seed)
             if args.epochs is not None:
@@ -71,7 +71,7 @@ def main(argv=None):
     except (ValueError, OSError) as error:
         parser.exit(2, f"error: {error}\n")
     if args.command == "eval":
-        print(f"evaluation success: {icrl.evaluate(params, env, jax.random.PRNGKey(args.seed)):.3f}")
+        print(f"evaluation success: {rate:.3f}")
     else:
         run_training(config, args.out, animate=args.command == "demo")
 

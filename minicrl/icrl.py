@@ -1,19 +1,19 @@
 """Independent Contrastive RL (ICRL), in one file you can read top to bottom.
 
 The method is Section 4 and Algorithm 1 of "Self-Supervised Goal-Reaching Results in
-Multi-Agent Cooperation and Exploration"; hyperparameters are its Appendix C, discrete
-actions its Appendix D.
-No reward is used anywhere. The pieces, in the order of the algorithm box:
+Multi-Agent Cooperation and Exploration"; hyperparameters are its Appendix B, discrete
+actions its Appendix C. No reward is used anywhere. The pieces, in the order of the
+algorithm box:
 
     1. networks    init_mlp, mlp                LayerNorm + swish MLPs as plain functions
     2. critic      phi, psi, energy, critic_f    f(o, a, g) = -||phi(o, a) - psi(g)||_2
     3. InfoNCE     infonce_loss                 symmetric InfoNCE + logsumexp penalty
     4. relabeling  sample_future_indices        future goals Delta ~ Geom(1 - gamma) ahead
     5. actor       gumbel_softmax, discrete_head, tanh_gaussian_head
-    6. losses      critic_loss, actor_loss, alpha_loss, update_step
+    6. losses      critic_loss, actor_loss, alpha_loss, update_step (Pieces: what to swap)
     7. buffer      init_buffer, add_to_buffer, sample_batch
-    8. the loop    rollout, make_train -> train(key)
-    9. evaluation  evaluate, save, load
+    8. the loop    update_epoch, rollout, collect, evaluate, make_train -> train(key)
+    9. saving      save, load
 
 Shapes: B = batch, d = representation size, T = time, C = columns (env x agent),
 E = environments, N = agents per environment.
@@ -58,15 +58,21 @@ class Config:
     max_seconds: float | None = None  # stop after this much wall time (lectures, benchmarks)
     verbose: bool = True            # print one line per evaluation
 
+    def __post_init__(self):  # a list of widths is fine too; jit needs a hashable config
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+
 
 def check_config(config: Config) -> None:
     """Turn the usual mistakes into one sentence each, before any JAX trace."""
     if not 0.0 < config.gamma < 1.0:
         raise ValueError(f"gamma must lie in (0, 1), got {config.gamma}")
-    for name in ("num_envs", "unroll_length", "num_epochs", "batch_size", "eval_envs",
-                 "eval_every", "min_replay", "max_replay", "repr_dim"):
+    for name in ("num_envs", "unroll_length", "num_epochs", "updates_per_epoch", "batch_size",
+                 "eval_envs", "eval_every", "min_replay", "max_replay", "repr_dim"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
+    for name in ("lr", "tau"):
+        if not getattr(config, name) > 0:
+            raise ValueError(f"{name} must be positive, got {getattr(config, name)}")
     if config.unroll_length > config.max_replay:
         raise ValueError(f"unroll_length ({config.unroll_length}) exceeds max_replay ({config.max_replay})")
     if config.min_replay > config.max_replay:
@@ -138,6 +144,8 @@ def psi(params, goal):
 def energy(phi, psi):
     """All pairs F[i, j] = -||phi_i - psi_j||_2. phi: (B, d), psi: (K, d) -> (B, K).
 
+    phi and psi here are the representations (arrays), the outputs of phi() and psi().
+
     The squared distance is computed as |a|^2 + |b|^2 - 2 a.b (one matmul, no (B, K, d)
     tensor); the epsilon keeps sqrt differentiable where a distance is exactly zero.
     """
@@ -167,10 +175,10 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     symmetric forward + backward                       (the paper's Eq. 2)
     plus      logsumexp_penalty * mean_i (logsumexp_j F[i, j])^2
 
-    At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c(o, a): the discounted occupancy
-    over the goals' marginal p(g) in the data, up to a per-row constant that InfoNCE cannot
-    see. Without a penalty that constant drifts; the penalty pins each row's logsumexp near 0
-    (so c ~ -log B) and keeps f on one scale across rows. The paper's Eq. 2 writes the
+    At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c: the discounted occupancy over
+    the goals' marginal p(g) in the data, plus a constant that the forward term leaves free
+    per row (c(o, a)) and the symmetric loss leaves free overall. Without a penalty it
+    drifts; the penalty pins each row's logsumexp near 0 (so c ~ -log B). The paper's Eq. 2 writes the
     penalty as the plain sum of the row and column logsumexps with coefficient 0.01, its
     hyperparameter table says 0.1, and its code (like JaxGCRL) squares the row logsumexp
     with 0.1. We follow the code (squared, row only, 0.1): a plain logsumexp penalty would be
@@ -297,7 +305,9 @@ def act(params, key, obs, goal, mask, config: Config, head, deterministic=False)
 
 
 # ----------------------------------------------------------------------------------------
-# 6. Losses and one gradient step (actor and alpha, then the critic, on one minibatch)
+# 6. Losses and one gradient step (actor and alpha, then the critic, on one minibatch;
+#    computed from the same parameters, which is the same thing: the critic's loss
+#    depends on neither the actor nor alpha)
 # ----------------------------------------------------------------------------------------
 class Batch(NamedTuple):
     obs: jax.Array     # (B, obs_dim)     o_t of one agent
@@ -330,6 +340,7 @@ def actor_loss(actor_params, params, key, batch: Batch, config: Config, head):
     """E[alpha log pi(a | o, g) - f(o, a, g)], a ~ pi fresh and differentiable, g relabeled."""
     out = act({**params, "actor": actor_params}, key, batch.obs, batch.goal, batch.mask, config, head)
     f = critic_f(params, batch.obs, out.critic_action, batch.goal)   # (B,)
+    # log_prob: E_pi[log pi] exactly for discrete actions, one sample's log pi for continuous
     alpha = jnp.exp(jax.lax.stop_gradient(params["log_alpha"]))
     return jnp.mean(alpha * out.log_prob - f), -jnp.mean(out.log_prob)
 
@@ -404,6 +415,9 @@ def sample_batch(key, buffer: Buffer, future, batch_size):
     return Batch(d.obs[t, c], d.action[t, c], d.mask[t, c], d.goal[future[t, c], c])
 
 
+# ----------------------------------------------------------------------------------------
+# 8. The loop: collect with the commanded goal, store, relabel, update, evaluate
+# ----------------------------------------------------------------------------------------
 def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces: Pieces):
     """Relabel the whole buffer once, then `updates_per_epoch` steps on fresh minibatches."""
     k_future, k_steps = jax.random.split(key)
@@ -419,9 +433,6 @@ def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces:
     return state, jax.tree.map(jnp.mean, info)
 
 
-# ----------------------------------------------------------------------------------------
-# 8. The loop: collect with the commanded goal, store, relabel, update, evaluate
-# ----------------------------------------------------------------------------------------
 class BatchedEnv(NamedTuple):
     """`num_envs` environments behind one reset / step / action_mask, all batched."""
     reset: Callable        # key -> (obs (E, N, obs_dim), state)
@@ -483,7 +494,8 @@ def rollout(envs, params, config, pieces, deterministic, runner, key, length):
 
 
 def collect(envs, config, pieces, params, runner, buffer, key):
-    """One epoch of data: unroll_length steps of every env, stored as (U, E x N) columns."""
+    """One epoch of data: unroll_length steps of every env, stored as (U, E x N) columns.
+    train_success is nan in an epoch where no episode ended."""
     runner, (tr, done, success) = rollout(envs, params, config, pieces, False, runner, key,
                                           config.unroll_length)
     U, E, N = tr.episode_id.shape
@@ -527,17 +539,17 @@ def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None 
     return float((jax.jit(run) if env.is_jax else run)(params, key))
 
 
-def make_train(config: Config, env=None, **pieces):
+def make_train(config: Config, env=None, **overrides):
     """Wire an environment and the pieces into train(key) -> (params, metrics).
 
-    pieces: loss_fn, relabel, m_g, g_star, head (see Pieces); the rest comes from `env`,
+    overrides: loss_fn, relabel, m_g, g_star, head (see Pieces); the rest comes from `env`,
     which defaults to make_env(config.env). metrics: a dict of per-epoch lists.
     """
     check_config(config)
     if env is None:
         from minicrl.envs import make_env
         env = make_env(config.env)
-    pieces = make_pieces(env, config, **pieces)
+    pieces = make_pieces(env, config, **overrides)
     envs, eval_envs = batched(env, config.num_envs), batched(env, config.eval_envs)
     jit = jax.jit if env.is_jax else (lambda f: f)
     collect_fn = jit(partial(collect, envs, config, pieces))

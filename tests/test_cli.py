@@ -22,6 +22,9 @@ def test_train_writes_metrics_params_and_curve(tmp_path):
     assert evaluated.returncode == 0, evaluated.stderr
     rate = float(evaluated.stdout.split("evaluation success:")[1])
     assert 0.0 <= rate <= 1.0
+    mismatched = minicrl("eval", "--env", "grid:switches", "--params", str(out / "params.npz"))
+    assert mismatched.returncode == 2 and "Traceback" not in mismatched.stderr
+    assert "features" in mismatched.stderr, mismatched.stderr
 
 
 @pytest.mark.parametrize("args, words", [

@@ -906,3 +906,31 @@ def test_grid_targets_goal_variant(name):
     np.testing.assert_array_equal(np.asarray(g.goal_of(jnp.asarray(pos))), want)
     pos = targets[np.arange(N) % len(targets)]
     np.testing.assert_array_equal(np.asarray(g.goal_of(jnp.asarray(pos))), np.asarray(env.g_star))
+
+
+# ---------------------------------------------------------------------------------------
+# More bad input: each mistake ends in a sentence naming the argument
+# ---------------------------------------------------------------------------------------
+@pytest.mark.parametrize("field, value", [
+    ("updates_per_epoch", 0), ("tau", 0.0), ("lr", -1e-3), ("unroll_length", 600),
+])
+def test_more_config_errors_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        icrl.check_config(icrl.Config(**{field: value}))
+
+
+def test_hidden_widths_may_be_a_list():
+    config = icrl.Config(hidden=[32, 32])
+    assert config.hidden == (32, 32) and hash(config) == hash(icrl.Config(hidden=(32, 32)))
+
+
+def test_layout_without_border_walls_is_refused():
+    from minicrl.envs.grid import GridEnv
+    with pytest.raises(ValueError, match="surrounded by walls"):
+        GridEnv(layout=("...", ".T.", "..."))
+
+
+def test_network_input_size_mismatch_is_a_sentence():
+    params = icrl.init_params(jax.random.PRNGKey(0), 7, ActionSpec("discrete", 5), 3, icrl.Config())
+    with pytest.raises(ValueError, match="inputs of 12 features"):
+        icrl.phi(params, jnp.zeros((4, 9)), jnp.zeros((4, 5)))

@@ -9,7 +9,9 @@ and, for JAX environments (jit- and vmap-able, one environment per call):
     step(key, state, actions (N, ...)) -> (obs, state, done, info)   auto-resets on done
     action_mask(state) -> (N, n) bool
 info["success"] is True at the step that ends an episode which reached the goal. Host
-(numpy) environments instead offer batched(num_envs) with the same three functions batched.
+(numpy) environments instead offer batched(num_envs) with the same three functions batched
+(keys arrive as JAX keys: seed numpy from them). m_g is always a JAX function of the joint
+observation, also for host environments: the loop vmaps it.
 """
 from typing import NamedTuple
 

@@ -69,6 +69,9 @@ class GridEnv:
         rows = {len(r) for r in self.layout}
         if len(rows) != 1 or not set("".join(self.layout)) <= set("#.T"):
             raise ValueError("layout must be equal-length strings of '#', '.' and 'T'")
+        border = self.layout[0] + self.layout[-1] + "".join(r[0] + r[-1] for r in self.layout)
+        if set(border) != {"#"}:
+            raise ValueError("layout must be surrounded by walls '#': agents may not leave the grid")
         if self.goal not in ("occupancy", "targets"):
             raise ValueError(f"goal must be 'occupancy' or 'targets', got {self.goal!r}")
         if self.num_agents < 1 or self.max_steps < 1:
