@@ -457,27 +457,39 @@ class Runner(NamedTuple):
     episode_id: jax.Array  # (E,) int32
 
 
-act_jit = jax.jit(act, static_argnames=("config", "head", "deterministic"))  # host loops call it
+# The two halves of a step around the environment are jitted on their own, so that a host
+# env's Python loop runs compiled code on both sides of its env.step (inside lax.scan, for
+# JAX envs, they are simply inlined).
+@partial(jax.jit, static_argnames=("config", "head", "deterministic"))
+def act_on_goal(params, key, obs, mask, g_star, config, head, deterministic):
+    """Every agent of every env acts on the commanded goal. obs: (E, N, obs_dim) -> ActorOut (E, N, ...)."""
+    E, N, obs_dim = obs.shape
+    goal = jnp.broadcast_to(g_star, (E * N, g_star.shape[-1]))
+    out = act(params, key, obs.reshape(E * N, obs_dim), goal, mask.reshape(E * N, -1),
+              config, head, deterministic)
+    return jax.tree.map(lambda x: x.reshape(E, N, *x.shape[1:]), out)
+
+
+@partial(jax.jit, static_argnames=("m_g",))
+def record(obs, critic_action, mask, episode_id, done, m_g):
+    """This step's Transition (leaves (E, N, ...)) and the episode ids after it."""
+    E, N = obs.shape[:2]
+    achieved = jax.vmap(m_g)(obs)                                      # (E, [N,] goal_dim)
+    achieved = achieved if achieved.ndim == 3 else achieved[:, None]   # a collective goal...
+    achieved = jnp.broadcast_to(achieved, (E, N, achieved.shape[-1]))  # ...is every agent's
+    ids = jnp.broadcast_to(episode_id[:, None], (E, N))
+    return Transition(obs, critic_action, mask, achieved, ids), episode_id + done.astype(jnp.int32)
 
 
 def rollout_step(envs: BatchedEnv, params, config, pieces: Pieces, deterministic, runner, key):
     """All agents of all environments act on the commanded goal g*; one env step."""
-    E, N, obs_dim = runner.obs.shape
     k_act, k_env = jax.random.split(key)
     mask = jnp.asarray(envs.action_mask(runner.env_state))             # (E, N, n)
-    g_star = jnp.broadcast_to(pieces.g_star, (E * N, pieces.g_star.shape[-1]))
-    out = act_jit(params, k_act, runner.obs.reshape(E * N, obs_dim), g_star,
-                  mask.reshape(E * N, -1), config, pieces.head, deterministic)
-    actions = out.action.reshape(E, N, *out.action.shape[1:])
-    obs, env_state, done, info = envs.step(k_env, runner.env_state, actions)
-    achieved = jax.vmap(pieces.m_g)(runner.obs)                         # (E, [N,] goal_dim)
-    achieved = achieved if achieved.ndim == 3 else achieved[:, None]
-    transition = Transition(
-        runner.obs, out.critic_action.reshape(E, N, -1), mask,
-        jnp.broadcast_to(achieved, (E, N, achieved.shape[-1])),
-        jnp.broadcast_to(runner.episode_id[:, None], (E, N)))
-    runner = Runner(env_state, jnp.asarray(obs), runner.episode_id + jnp.asarray(done, jnp.int32))
-    return runner, (transition, jnp.asarray(done), jnp.asarray(info["success"]))
+    out = act_on_goal(params, k_act, runner.obs, mask, pieces.g_star, config, pieces.head, deterministic)
+    obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
+    done = jnp.asarray(done)
+    transition, episode_id = record(runner.obs, out.critic_action, mask, runner.episode_id, done, pieces.m_g)
+    return Runner(env_state, jnp.asarray(obs), episode_id), (transition, done, jnp.asarray(info["success"]))
 
 
 def rollout(envs, params, config, pieces, deterministic, runner, key, length):
