@@ -543,12 +543,16 @@ def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future
     return Pieces(loss_fn, relabel, m_g, g_star, head or default_head(spec), float(target))
 
 
+def make_evaluate(env, config: Config, pieces: Pieces, num_envs):
+    """(params, key) -> deterministic success rate over `num_envs` envs, compiled for JAX envs."""
+    run = partial(evaluate_envs, batched(env, num_envs), config, pieces, env.episode_limit)
+    return jax.jit(run) if env.is_jax else run
+
+
 def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None = None, num_envs=None):
     """Deterministic success rate on the commanded goal, e.g. evaluate(params, env, key)."""
     pieces = pieces or make_pieces(env, config)
-    envs = batched(env, num_envs or config.eval_envs)
-    run = partial(evaluate_envs, envs, config, pieces, env.episode_limit)
-    return float((jax.jit(run) if env.is_jax else run)(params, key))
+    return float(make_evaluate(env, config, pieces, num_envs or config.eval_envs)(params, key))
 
 
 def make_train(config: Config, env=None, **overrides):
@@ -562,11 +566,11 @@ def make_train(config: Config, env=None, **overrides):
         from minicrl.envs import make_env
         env = make_env(config.env)
     pieces = make_pieces(env, config, **overrides)
-    envs, eval_envs = batched(env, config.num_envs), batched(env, config.eval_envs)
-    jit = jax.jit if env.is_jax else (lambda f: f)
-    collect_fn = jit(partial(collect, envs, config, pieces))
+    envs = batched(env, config.num_envs)
+    collect_fn = partial(collect, envs, config, pieces)
+    collect_fn = jax.jit(collect_fn) if env.is_jax else collect_fn   # host envs: a Python loop
     update_fn = jax.jit(partial(update_epoch, config=config, pieces=pieces))
-    eval_fn = jit(partial(evaluate_envs, eval_envs, config, pieces, env.episode_limit))
+    eval_fn = make_evaluate(env, config, pieces, config.eval_envs)
     steps_per_epoch = config.num_envs * config.unroll_length
 
     def train(key):
@@ -589,15 +593,17 @@ def make_train(config: Config, env=None, **overrides):
                 state, info = update_fn(state, buffer, k_update)
                 check_finite(info, epoch)
                 row.update(info)
-            if epoch % config.eval_every == 0 or epoch == config.num_epochs:
+            last = epoch == config.num_epochs or (
+                config.max_seconds is not None and time.perf_counter() - start >= config.max_seconds)
+            report = epoch % config.eval_every == 0 or last
+            if report:
                 row["eval_success"] = eval_fn(state.params, k_eval)
             row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch,
                    **{k: float(v) for k, v in row.items()}, "wall_time": time.perf_counter() - start}
             rows.append(row)
-            out_of_time = config.max_seconds is not None and row["wall_time"] >= config.max_seconds
-            if config.verbose and (epoch % config.eval_every == 0 or epoch == config.num_epochs):
+            if config.verbose and report:
                 print(progress_line(row), flush=True)
-            if out_of_time:
+            if last:
                 break
         names = list(dict.fromkeys(k for row in rows for k in row))
         return state.params, {k: [row.get(k, math.nan) for row in rows] for k in names}

@@ -71,3 +71,9 @@ def test_nan_loss_is_named():
     nan_loss = lambda logits, kind, penalty: jax.numpy.nan * logits.sum()
     with pytest.raises(FloatingPointError, match="critic_loss"):
         icrl.make_train(config, loss_fn=nan_loss)(jax.random.PRNGKey(0))
+
+
+def test_time_budget_stops_after_an_evaluated_epoch():
+    _, metrics = train(env="grid:maze", num_epochs=1000, max_seconds=0.0, eval_every=50)
+    assert metrics["epoch"] == [1], "a spent time budget ends training after the current epoch"
+    assert not math.isnan(metrics["eval_success"][-1]), "the last epoch is always evaluated"
