@@ -32,9 +32,9 @@ def run(env_name, seed, budget):
     evals = [v for v in metrics["eval_success"] if not math.isnan(v)]
     final = icrl.evaluate(params, make_env(env_name), jax.random.PRNGKey(10_000 + seed),
                           config, num_envs=256)
+    (time_90, steps_90), (time_95, steps_95) = first_reaching(metrics, 0.9), first_reaching(metrics, 0.95)
     return {
-        "time_to_90": first_reaching(metrics, 0.9)[0], "steps_to_90": first_reaching(metrics, 0.9)[1],
-        "time_to_95": first_reaching(metrics, 0.95)[0], "steps_to_95": first_reaching(metrics, 0.95)[1],
+        "time_to_90": time_90, "steps_to_90": steps_90, "time_to_95": time_95, "steps_to_95": steps_95,
         "last5_mean_success": float(np.mean(evals[-5:])), "final_success": final,
         "seconds": metrics["wall_time"][-1], "env_steps": metrics["env_steps"][-1],
         "updates": sum(1 for v in metrics["critic_loss"] if not math.isnan(v)) * config.updates_per_epoch,

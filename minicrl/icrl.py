@@ -178,10 +178,10 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c: the discounted occupancy over
     the goals' marginal p(g) in the data, plus a constant that the forward term leaves free
     per row (c(o, a)) and the symmetric loss leaves free overall. Without a penalty it
-    drifts; the penalty pins each row's logsumexp near 0 (so c ~ -log B). The paper's Eq. 2 writes the
-    penalty as the plain sum of the row and column logsumexps with coefficient 0.01, its
-    hyperparameter table says 0.1, and its code (like JaxGCRL) squares the row logsumexp
-    with 0.1. We follow the code (squared, row only, 0.1): a plain logsumexp penalty would be
+    drifts; the penalty pins each row's logsumexp near 0 (so c ~ -log B). The paper's Eq. 2
+    writes the penalty as the plain sum of the row and column logsumexps with coefficient
+    0.01, its hyperparameter table says 0.1, and its code (like JaxGCRL) squares the row
+    logsumexp with 0.1. We follow the code (squared, row only, 0.1): a plain logsumexp penalty would be
     unbounded below. Means, not sums, so a learning rate carries over between batch sizes.
     """
     if logits.ndim != 2 or logits.shape[0] != logits.shape[1]:
@@ -516,12 +516,17 @@ def collect(envs, config, pieces, params, runner, buffer, key):
     return runner, buffer, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
 
 
-def evaluate_envs(envs, config, pieces, episode_limit, params, key):
-    """Success rate of the deterministic actor commanded g*, over the first episode of each env."""
+def rollout_from_reset(envs, config, pieces, deterministic, params, key, length):
+    """Reset every env, then `length` steps: (transitions, done, success), leaves (L, E, ...)."""
     k_reset, k_run = jax.random.split(key)
     obs, state = envs.reset(k_reset)
     runner = Runner(state, jnp.asarray(obs), jnp.zeros(obs.shape[0], jnp.int32))
-    _, (_, done, success) = rollout(envs, params, config, pieces, True, runner, k_run, episode_limit)
+    return rollout(envs, params, config, pieces, deterministic, runner, k_run, length)[1]
+
+
+def evaluate_envs(envs, config, pieces, episode_limit, params, key):
+    """Success rate of the deterministic actor commanded g*, over the first episode of each env."""
+    _, done, success = rollout_from_reset(envs, config, pieces, True, params, key, episode_limit)
     first_episode = (jnp.cumsum(done, axis=0) - done) == 0          # (L, E) up to the first done
     return jnp.mean(jnp.any(success & done & first_episode, axis=0))
 

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 
-import jax
 import jax.numpy as jnp
 import matplotlib
 import matplotlib.pyplot as plt
@@ -53,11 +52,8 @@ def grid_episodes(env, params, key, config=icrl.Config(), pieces=None, episodes=
     """Agents' cells (L, N, 2) along the first `episodes` deterministic episodes of one env,
     and each frame's episode number (L,)."""
     pieces = pieces or icrl.make_pieces(env, config)
-    envs, (k_reset, k_run) = icrl.batched(env, 1), jax.random.split(key)
-    obs, state = envs.reset(k_reset)
-    runner = icrl.Runner(state, obs, jnp.zeros(1, jnp.int32))
-    _, (tr, done, _) = icrl.rollout(envs, params, config, pieces, True, runner, k_run,
-                                    episodes * env.episode_limit)
+    tr, done, _ = icrl.rollout_from_reset(icrl.batched(env, 1), config, pieces, True, params, key,
+                                          episodes * env.episode_limit)
     ends = np.flatnonzero(np.asarray(done[:, 0]))
     length = ends[episodes - 1] + 1 if len(ends) >= episodes else len(done)
     cells = np.asarray(jnp.argmax(tr.obs[:length, 0, :, : env.num_cells], axis=-1))  # (L, N)
