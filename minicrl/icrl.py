@@ -548,10 +548,20 @@ def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future
     return Pieces(loss_fn, relabel, m_g, g_star, head or default_head(spec), float(target))
 
 
-def make_evaluate(env, config: Config, pieces: Pieces, num_envs):
-    """(params, key) -> deterministic success rate over `num_envs` envs, compiled for JAX envs."""
-    run = partial(evaluate_envs, batched(env, num_envs), config, pieces, env.episode_limit)
-    return jax.jit(run) if env.is_jax else run
+_EVALUATORS = {}  # compiled evaluations, one per (env, config, pieces, num_envs, over_seeds)
+
+
+def make_evaluate(env, config: Config, pieces: Pieces, num_envs, over_seeds=False):
+    """(params, key) -> deterministic success rate over `num_envs` envs (vmapped over a
+    leading seed axis if over_seeds). Compiled once and cached, so that evaluating in a
+    notebook loop does not recompile."""
+    g_star = tuple(np.asarray(pieces.g_star).tolist())          # arrays are not hashable
+    cache_key = (env, config, pieces._replace(g_star=g_star), num_envs, over_seeds)
+    if cache_key not in _EVALUATORS:
+        run = partial(evaluate_envs, batched(env, num_envs), config, pieces, env.episode_limit)
+        run = jax.vmap(run) if over_seeds else run
+        _EVALUATORS[cache_key] = jax.jit(run) if env.is_jax else run
+    return _EVALUATORS[cache_key]
 
 
 def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None = None, num_envs=None):
@@ -560,41 +570,71 @@ def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None 
     return float(make_evaluate(env, config, pieces, num_envs or config.eval_envs)(params, key))
 
 
+def init_run(env, envs, config: Config, pieces: Pieces, key):
+    """Fresh parameters, optimiser state, environments and an empty buffer for one seed."""
+    k_init, k_reset = jax.random.split(key)
+    obs, env_state = envs.reset(k_reset)
+    runner = Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
+    params = init_params(k_init, env.obs_dim, env.action_spec, pieces.g_star.shape[0], config)
+    columns = config.num_envs * env.num_agents
+    mask_size = jnp.asarray(envs.action_mask(env_state)).shape[-1]
+    buffer = init_buffer(config.max_replay, Transition(
+        jnp.zeros((columns, env.obs_dim)), jnp.zeros((columns, env.action_spec.size)),
+        jnp.zeros((columns, mask_size), bool), jnp.zeros((columns, pieces.g_star.shape[0])),
+        jnp.zeros(columns, jnp.int32)))
+    return TrainState(params, OPTIMIZER(config.lr).init(params)), runner, buffer
+
+
 def make_train(config: Config, env=None, **overrides):
     """Wire an environment and the pieces into train(key) -> (params, metrics).
 
     overrides: loss_fn, relabel, m_g, g_star, head (see Pieces); the rest comes from `env`,
     which defaults to make_env(config.env). metrics: a dict of per-epoch lists.
     """
+    return make_loop(config, env, overrides, over_seeds=False)
+
+
+def train_seeds(config: Config, keys, env=None, **overrides):
+    """Train one seed per key at once: each epoch's pieces are vmapped over a seed axis.
+
+    keys: (S, 2), e.g. jax.random.split(key, S). JAX envs only (a host env steps in
+    Python). Seed k computes what make_train(config, env, ...)(keys[k]) computes. Returns
+    params whose leaves have a leading seed axis, and metrics {name: (S, epochs) array}.
+    """
+    keys = jnp.asarray(keys)
+    if keys.ndim != 2:
+        raise ValueError(f"keys must be (S, 2), one PRNG key per seed, got shape {keys.shape}")
+    return make_loop(config, env, overrides, over_seeds=True)(keys)
+
+
+def make_loop(config: Config, env, overrides, over_seeds):
+    """The training loop, for one seed or (over_seeds) for a leading axis of seeds."""
     check_config(config)
     if env is None:
         from minicrl.envs import make_env
         env = make_env(config.env)
+    if over_seeds and not env.is_jax:
+        raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
+                         "seed by seed with make_train")
     pieces = make_pieces(env, config, **overrides)
     envs = batched(env, config.num_envs)
-    collect_fn = partial(collect, envs, config, pieces)
-    collect_fn = jax.jit(collect_fn) if env.is_jax else collect_fn   # host envs: a Python loop
-    update_fn = jax.jit(partial(update_epoch, config=config, pieces=pieces))
-    eval_fn = make_evaluate(env, config, pieces, config.eval_envs)
+    spread = jax.vmap if over_seeds else (lambda f: f)               # over the seed axis
+    compiled = jax.jit if env.is_jax else (lambda f: f)             # host envs: a Python loop
+    init_fn = compiled(spread(partial(init_run, env, envs, config, pieces)))
+    collect_fn = compiled(spread(partial(collect, envs, config, pieces)))
+    update_fn = jax.jit(spread(partial(update_epoch, config=config, pieces=pieces)))
+    eval_fn = make_evaluate(env, config, pieces, config.eval_envs, over_seeds)
+    split = lambda key, n: spread(lambda k: tuple(jax.random.split(k, n)))(key)  # n keys a seed
     steps_per_epoch = config.num_envs * config.unroll_length
 
     def train(key):
-        k_init, k_reset, key = jax.random.split(key, 3)
-        obs, env_state = envs.reset(k_reset)
-        runner = Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
-        params = init_params(k_init, env.obs_dim, env.action_spec, pieces.g_star.shape[0], config)
-        state = TrainState(params, OPTIMIZER(config.lr).init(params))
-        columns = config.num_envs * env.num_agents
-        mask_size = jnp.asarray(envs.action_mask(env_state)).shape[-1]
-        buffer = init_buffer(config.max_replay, Transition(
-            jnp.zeros((columns, env.obs_dim)), jnp.zeros((columns, env.action_spec.size)),
-            jnp.zeros((columns, mask_size), bool), jnp.zeros((columns, pieces.g_star.shape[0])),
-            jnp.zeros(columns, jnp.int32)))
+        k_init, key = split(key, 2)
+        state, runner, buffer = init_fn(k_init)
         rows, start = [], time.perf_counter()
         for epoch in range(1, config.num_epochs + 1):
-            key, k_collect, k_update, k_eval = jax.random.split(key, 4)
+            key, k_collect, k_update, k_eval = split(key, 4)
             runner, buffer, row = collect_fn(state.params, runner, buffer, k_collect)
-            if int(buffer.size) >= config.min_replay:
+            if int(jnp.min(buffer.size)) >= config.min_replay:      # the same for every seed
                 state, info = update_fn(state, buffer, k_update)
                 check_finite(info, epoch)
                 row.update(info)
@@ -603,22 +643,25 @@ def make_train(config: Config, env=None, **overrides):
             report = epoch % config.eval_every == 0 or last
             if report:
                 row["eval_success"] = eval_fn(state.params, k_eval)
-            row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch,
-                   **{k: float(v) for k, v in row.items()}, "wall_time": time.perf_counter() - start}
-            rows.append(row)
+            row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch, **row,
+                   "wall_time": time.perf_counter() - start}
+            rows.append({k: np.asarray(v) for k, v in row.items()})  # () or (S,) each
             if config.verbose and report:
-                print(progress_line(row), flush=True)
+                print(progress_line({k: np.mean(v) for k, v in rows[-1].items()}), flush=True)
             if last:
                 break
         names = list(dict.fromkeys(k for row in rows for k in row))
-        return state.params, {k: [row.get(k, math.nan) for row in rows] for k in names}
+        shape = (len(key),) if over_seeds else ()
+        metrics = {k: np.stack([np.broadcast_to(row.get(k, math.nan), shape) for row in rows], axis=-1)
+                   for k in names}                                    # (S, epochs) or (epochs,)
+        return state.params, metrics if over_seeds else {k: v.tolist() for k, v in metrics.items()}
 
     return train
 
 
 def check_finite(info, epoch):
     """Stop at the first non-finite loss with a sentence, not a wall of nan metrics."""
-    bad = [f"{name} = {float(v)}" for name, v in info.items() if not np.isfinite(float(v))]
+    bad = [f"{name} = {np.asarray(v)}" for name, v in info.items() if not np.isfinite(np.asarray(v)).all()]
     if bad:
         raise FloatingPointError(
             f"{', '.join(bad)} at epoch {epoch}: lower the learning rate (lr), check "
@@ -627,7 +670,7 @@ def check_finite(info, epoch):
 
 def progress_line(row):
     get = lambda k: row.get(k, math.nan)
-    return (f"epoch {row['epoch']:4d} | env steps {row['env_steps']:8d} | "
+    return (f"epoch {int(row['epoch']):4d} | env steps {int(row['env_steps']):8d} | "
             f"{row['env_steps'] / row['wall_time']:7.0f} steps/s | eval success {get('eval_success'):.2f} | "
             f"train success {get('train_success'):.2f} | critic loss {get('critic_loss'):.3f} "
             f"acc {get('critic_accuracy'):.2f} | entropy {get('entropy'):.2f} alpha {get('alpha'):.3f}")

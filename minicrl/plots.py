@@ -48,6 +48,22 @@ def learning_curve(metrics, path=None, title="ICRL"):
     return fig
 
 
+def seed_bands(ax, metrics, key="eval_success", label=None, color=None):
+    """Mean +- 1 standard deviation over seeds of metrics[key] against environment steps.
+    metrics: what train_seeds returns, {name: (S, epochs)}; epochs where no seed has a value
+    are skipped (evaluations happen every eval_every epochs)."""
+    values = np.asarray(metrics[key], float)                       # (S, epochs)
+    steps = np.asarray(metrics["env_steps"], float).reshape(-1, values.shape[-1])[0]
+    shown = np.isfinite(values).any(0)
+    with np.errstate(all="ignore"):
+        mean, std = np.nanmean(values[:, shown], 0), np.nanstd(values[:, shown], 0)
+    n = len(values)
+    line, = ax.plot(steps[shown], mean, color=color, label=f"{label or key} ({n} seeds)")
+    ax.fill_between(steps[shown], mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    ax.set(xlabel="environment steps", ylabel=key.replace("_", " "))
+    return line
+
+
 def grid_episodes(env, params, key, config=icrl.Config(), pieces=None, episodes=3):
     """Agents' cells (L, N, 2) along the first `episodes` deterministic episodes of one env,
     and each frame's episode number (L,)."""

@@ -934,3 +934,19 @@ def test_network_input_size_mismatch_is_a_sentence():
     params = icrl.init_params(jax.random.PRNGKey(0), 7, ActionSpec("discrete", 5), 3, icrl.Config())
     with pytest.raises(ValueError, match="inputs of 12 features"):
         icrl.phi(params, jnp.zeros((4, 9)), jnp.zeros((4, 5)))
+
+
+def test_start_cells_choose_where_episodes_begin():
+    from minicrl.envs.grid import MAZE, GridEnv
+    corner = ((1, 1),)
+    env = GridEnv(layout=MAZE, start_cells=corner)
+    _, st = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 64))
+    assert {tuple(p) for p in np.asarray(st.pos).reshape(-1, 2)} == {(1, 1)}
+    two = GridEnv(layout=MAZE, start_cells=[(1, 1), (1, 3)])
+    _, st = jax.vmap(two.reset)(jax.random.split(jax.random.PRNGKey(0), 256))
+    assert {tuple(p) for p in np.asarray(st.pos).reshape(-1, 2)} == {(1, 1), (1, 3)}
+    assert len(GridEnv(layout=MAZE).start_cells) == (np.array([list(r) for r in MAZE]) == ".").sum()
+    hash(env)  # hashable, so compiled evaluations can be cached per env
+    for bad in ([(0, 0)], [(7, 7)], []):  # a wall, the target, nothing
+        with pytest.raises(ValueError, match="start_cells"):
+            GridEnv(layout=MAZE, start_cells=bad)

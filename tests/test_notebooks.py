@@ -1,19 +1,32 @@
-"""Every notebook runs top to bottom in fast mode (MINICRL_FAST=1), headless, on the CPU."""
+"""Every notebook runs top to bottom in fast mode (MINICRL_FAST=1), headless, on the CPU,
+and is committed without outputs."""
+import json
 import os
 import pathlib
 
 import pytest
 
-NOTEBOOKS = sorted((pathlib.Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
+ROOT = pathlib.Path(__file__).parents[1]
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, monkeypatch):
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
-    for name, value in {"MINICRL_FAST": "1", "MPLBACKEND": "Agg", "JAX_PLATFORMS": "cpu"}.items():
+    # The kernel imports this checkout's minicrl, whatever else is installed.
+    pythonpath = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+    for name, value in {"MINICRL_FAST": "1", "MPLBACKEND": "Agg", "JAX_PLATFORMS": "cpu",
+                        "PYTHONPATH": pythonpath}.items():
         monkeypatch.setenv(name, value)
     notebook = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
                                      resources={"metadata": {"path": str(path.parent)}})
     client.execute()
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_is_committed_without_outputs(path):
+    cells = json.loads(path.read_text())["cells"]
+    dirty = [i for i, c in enumerate(cells) if c["cell_type"] == "code" and (c.get("outputs") or c.get("execution_count"))]
+    assert not dirty, f"{path.name}: code cells {dirty} carry outputs; strip them (jupyter nbconvert --clear-output --inplace)"

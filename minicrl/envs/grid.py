@@ -63,6 +63,7 @@ class GridEnv:
     num_agents: int = 1
     max_steps: int = 40
     goal: str = "occupancy"     # m_g: "occupancy" (H*W) or "targets" (one entry per target)
+    start_cells: tuple | None = None  # ((row, col), ...) where agents start; None: every '.' cell
     is_jax = True
 
     def __post_init__(self):
@@ -76,6 +77,12 @@ class GridEnv:
             raise ValueError(f"goal must be 'occupancy' or 'targets', got {self.goal!r}")
         if self.num_agents < 1 or self.max_steps < 1:
             raise ValueError("num_agents and max_steps must be positive")
+        free = [tuple(int(x) for x in c) for c in np.argwhere(self.grid == ".")]  # not a target
+        starts = free if self.start_cells is None else [tuple(int(x) for x in c) for c in self.start_cells]
+        bad = [c for c in starts if c not in free]
+        if bad or not starts:
+            raise ValueError(f"start_cells must be free '.' cells (row, col) of the layout, got {bad or 'none'}")
+        object.__setattr__(self, "start_cells", tuple(starts))  # hashable: the env keys caches
 
     # ---- static facts, derived from the layout -------------------------------------
     @cached_property
@@ -93,10 +100,6 @@ class GridEnv:
     @cached_property
     def targets(self):
         return np.argwhere(self.grid == "T")                       # (num_targets, 2)
-
-    @cached_property
-    def start_cells(self):
-        return np.argwhere(self.grid == ".")                       # free, not a target
 
     @property
     def num_cells(self):
