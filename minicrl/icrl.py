@@ -12,7 +12,7 @@ algorithm box:
     5. actor       gumbel_softmax, discrete_head, tanh_gaussian_head
     6. losses      critic_loss, actor_loss, alpha_loss, update_step (Pieces: what to swap)
     7. buffer      init_buffer, add_to_buffer, sample_batch
-    8. the loop    update_epoch, rollout, collect, evaluate, make_train -> train(key)
+    8. the loop    update_epoch, rollout, collect, evaluate, make_train -> train(key), train_seeds
     9. saving      save, load
 
 Shapes: B = batch, d = representation size, T = time, C = columns (env x agent),
@@ -607,6 +607,12 @@ def train_seeds(config: Config, keys, env=None, **overrides):
     return make_loop(config, env, overrides, over_seeds=True)(keys)
 
 
+def split_keys(key, n, over_seeds):
+    """n new keys from a key (2,), or from each seed's key (S, 2): a tuple of n (..., 2)."""
+    split = lambda k: tuple(jax.random.split(k, n))
+    return jax.vmap(split)(key) if over_seeds else split(key)
+
+
 def make_loop(config: Config, env, overrides, over_seeds):
     """The training loop, for one seed or (over_seeds) for a leading axis of seeds."""
     check_config(config)
@@ -624,7 +630,7 @@ def make_loop(config: Config, env, overrides, over_seeds):
     collect_fn = compiled(spread(partial(collect, envs, config, pieces)))
     update_fn = jax.jit(spread(partial(update_epoch, config=config, pieces=pieces)))
     eval_fn = make_evaluate(env, config, pieces, config.eval_envs, over_seeds)
-    split = lambda key, n: spread(lambda k: tuple(jax.random.split(k, n)))(key)  # n keys a seed
+    split = jax.jit(partial(split_keys, over_seeds=over_seeds), static_argnums=1)
     steps_per_epoch = config.num_envs * config.unroll_length
 
     def train(key):
@@ -634,7 +640,7 @@ def make_loop(config: Config, env, overrides, over_seeds):
         for epoch in range(1, config.num_epochs + 1):
             key, k_collect, k_update, k_eval = split(key, 4)
             runner, buffer, row = collect_fn(state.params, runner, buffer, k_collect)
-            if int(jnp.min(buffer.size)) >= config.min_replay:      # the same for every seed
+            if np.min(buffer.size) >= config.min_replay:            # the same for every seed
                 state, info = update_fn(state, buffer, k_update)
                 check_finite(info, epoch)
                 row.update(info)
