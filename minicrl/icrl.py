@@ -439,16 +439,19 @@ class BatchedEnv(NamedTuple):
     step: Callable         # key, state, actions (E, N, ...) -> (obs, state, done (E,), info)
     action_mask: Callable  # state -> (E, N, n) bool, (E, N, 0) without a mask
     is_jax: bool = True    # False: numpy on the host, stepped from a Python loop
+    world_state: Callable | None = None  # state -> (E, N, ws_dim), MAPPO's critic input
 
 
 def batched(env, num_envs):
     """JAX envs are vmapped here; host (numpy) envs batch themselves via env.batched(num_envs)."""
     if not env.is_jax:
         return env.batched(num_envs)
+    world_state = getattr(env, "world_state", None)
     return BatchedEnv(
         reset=lambda key: jax.vmap(env.reset)(jax.random.split(key, num_envs)),
         step=lambda key, s, a: jax.vmap(env.step)(jax.random.split(key, num_envs), s, a),
-        action_mask=jax.vmap(env.action_mask))
+        action_mask=jax.vmap(env.action_mask),
+        world_state=None if world_state is None else jax.vmap(world_state))
 
 
 class Runner(NamedTuple):

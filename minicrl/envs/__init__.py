@@ -8,10 +8,15 @@ and, for JAX environments (jit- and vmap-able, one environment per call):
     reset(key) -> (obs (N, obs_dim), state)
     step(key, state, actions (N, ...)) -> (obs, state, done, info)   auto-resets on done
     action_mask(state) -> (N, n) bool
-info["success"] is True at the step that ends an episode which reached the goal. Host
-(numpy) environments instead offer batched(num_envs) with the same three functions batched
-(keys arrive as JAX keys: seed numpy from them). m_g is always a JAX function of the joint
-observation, also for host environments: the loop vmaps it.
+    world_state(state) -> (N, ws_dim), the centralised critic's input for MAPPO (minicrl.ppo):
+        the global features, then the agent's one-hot (optional; JaxMARL's convention)
+info["success"] is True at the step that ends an episode which reached the goal;
+info["goal_reached"] (the baselines' sparse reward) is True at every step whose achieved
+goal counts as the commanded goal (for the grids it equals info["success"]). Host
+(numpy) environments instead offer batched(num_envs) -> icrl.BatchedEnv with the same
+functions batched (world_state where they have one; keys arrive as JAX keys: seed numpy
+from them). m_g is always a JAX function of the joint observation, also for host
+environments: the loop vmaps it.
 """
 from typing import NamedTuple
 

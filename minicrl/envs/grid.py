@@ -161,7 +161,14 @@ class GridEnv:
         reset_obs, reset_state = self.reset(key)
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, GridState(pos, t, reached))
         obs = jnp.where(done, reset_obs, self.observe(pos))
-        return obs, next_state, done, {"success": success}
+        return obs, next_state, done, {"success": success, "goal_reached": success}
+
+    def world_state(self, state):
+        """MAPPO's critic input (N, N*H*W + N): every agent's cell one-hot in agent order (the
+        global state), then the agent's own one-hot, as in JaxMARL's MAPPO."""
+        cells = jax.nn.one_hot(self.cell_index(state.pos), self.num_cells).reshape(-1)  # (N*H*W,)
+        n = self.num_agents
+        return jnp.concatenate([jnp.broadcast_to(cells, (n, cells.size)), jnp.eye(n)], axis=1)
 
     def action_mask(self, state):
         """(N, 5) bool: moves into a wall are masked, so "bump a wall" never aliases "stay"."""

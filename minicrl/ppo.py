@@ -1,0 +1,468 @@
+"""IPPO and MAPPO, the paper's baselines, trained on the sparse goal reward only.
+
+Section 5 of the paper compares ICRL with IPPO (de Witt et al. 2020) and MAPPO (Yu et al.
+2022, "The surprising effectiveness of PPO"), both given +1 at each step in the goal state
+and 0 otherwise. Both are PPO (Schulman et al. 2017) with parameter sharing: one actor
+pi(a | o_i, g*) for every agent, shaped as ICRL's, and one critic, which sees
+
+    IPPO   V(o_i, g*)   the agent's own observation
+    MAPPO  V(s_i, g*)   the env's world state: global features and the agent's one-hot
+
+The reward is info["goal_reached"] as a float, shared by an env's agents; `reward_fn`
+replaces it. The file follows PureJaxRL's ppo.py (make_train(config) -> train(key), loops as
+lax.scan) and reuses icrl.py's networks, masks, batched envs, acting and evaluation, so that
+the two algorithms compare like for like. In order:
+
+    1. networks  init_params, with_goal, value
+    2. heads     categorical_head, gaussian_head, log_prob_entropy
+    3. returns   compute_gae
+    4. the loss  clipped_surrogate, ppo_loss, update_epoch
+    5. the loop  rollout, collect, evaluate, make_train -> train(key), train_seeds(keys)
+
+Shapes: T = time, E = environments, N = agents, B = rows (T x E x N agent-steps).
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import partial
+import math
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from minicrl import icrl
+
+ALGOS = ("ippo", "mappo")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """PPO's settings, with PureJaxRL's names; batch and network sizes are icrl.Config's."""
+    env: str = "grid:switches"      # environment name, see minicrl.make_env
+    seed: int = 0
+    num_envs: int = 64              # as ICRL: 64 envs x 16 steps = 1,024 env steps per epoch
+    unroll_length: int = 16         # env steps per environment per epoch (PureJaxRL: NUM_STEPS)
+    num_epochs: int = 300           # one epoch = collect, then update_epochs passes over it
+    update_epochs: int = 4          # passes over each rollout
+    num_minibatches: int = 4        # 4 x 4 = 16 gradient steps per epoch, as ICRL's 16 updates
+    gamma: float = 0.99             # discount of the sparse return
+    gae_lambda: float = 0.95        # GAE's bias-variance trade-off
+    clip_eps: float = 0.2           # PPO's ratio clip, also used for the value clip
+    ent_coef: float = 0.01          # entropy bonus (chosen per env by a sweep, see TUNED)
+    vf_coef: float = 0.5            # weight of the value loss
+    max_grad_norm: float = 0.5      # global gradient norm clip
+    lr: float = 3e-4                # Adam learning rate (chosen per env by a sweep, see TUNED)
+    hidden: tuple = (128, 128)      # MLP widths, ICRL's
+    eval_envs: int = 64             # environments of one deterministic evaluation
+    eval_every: int = 5             # epochs between evaluations
+    max_seconds: float | None = None  # stop after this much wall time (benchmarks)
+    verbose: bool = True            # print one line per evaluation
+
+    def __post_init__(self):  # a list of widths is fine too; jit needs a hashable config
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+
+
+# The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
+# {3e-4, 1e-3}, one seed, once per env and algorithm) chose these; the table is in its docstring.
+TUNED = {
+    ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("grid:maze", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("grid:switches", "ippo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("grid:switches", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
+}
+
+
+def tuned_config(env: str, algo: str = "ippo", **overrides) -> Config:
+    """Config(env=env) with the sweep's ent_coef and lr for this env and algo, then overrides."""
+    return Config(**{"env": env, **TUNED.get((env, algo), {}), **overrides})
+
+
+def check_config(config: Config) -> None:
+    """Turn the usual mistakes into one sentence each, before any JAX trace."""
+    for name in ("num_envs", "unroll_length", "num_epochs", "update_epochs", "num_minibatches",
+                 "eval_envs", "eval_every"):
+        if int(getattr(config, name)) < 1:
+            raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
+    for name in ("gamma", "gae_lambda"):
+        if not 0.0 <= getattr(config, name) <= 1.0:
+            raise ValueError(f"{name} must lie in [0, 1], got {getattr(config, name)}")
+    for name in ("lr", "clip_eps", "max_grad_norm"):
+        if not getattr(config, name) > 0:
+            raise ValueError(f"{name} must be positive, got {getattr(config, name)}")
+    for name in ("ent_coef", "vf_coef"):
+        if not getattr(config, name) >= 0:
+            raise ValueError(f"{name} must be >= 0, got {getattr(config, name)}")
+    if (config.num_envs * config.unroll_length) % config.num_minibatches:
+        raise ValueError(f"num_minibatches ({config.num_minibatches}) must divide num_envs x "
+                         f"unroll_length ({config.num_envs * config.unroll_length})")
+
+
+# ----------------------------------------------------------------------------------------
+# 1. Networks: icrl's MLPs; the actor sees (o_i, g*) as ICRL's, the critic (x_i, g*)
+# ----------------------------------------------------------------------------------------
+def init_params(key, obs_dim, action_spec, goal_dim, critic_dim, config: Config):
+    """The shared actor and critic. critic_dim: obs_dim (IPPO) or the world state's size (MAPPO)."""
+    k_actor, k_critic = jax.random.split(key)
+    hidden, n = tuple(config.hidden), action_spec.size
+    actor = icrl.init_mlp(k_actor, (obs_dim + goal_dim, *hidden, n if action_spec.kind == "discrete" else 2 * n))
+    # A small last layer makes the first policy near uniform (PureJaxRL: orthogonal(0.01)):
+    # with a sparse reward, exploration is all PPO has until the first success.
+    actor[-1] = {**actor[-1], "w": 0.01 * actor[-1]["w"]}
+    return {"actor": actor, "critic": icrl.init_mlp(k_critic, (critic_dim + goal_dim, *hidden, 1))}
+
+
+def with_goal(x, g_star):
+    """Append the commanded goal to every row: x (..., k) -> (..., k + goal_dim)."""
+    return jnp.concatenate([x, jnp.broadcast_to(g_star, (*x.shape[:-1], g_star.shape[-1]))], axis=-1)
+
+
+def value(params, critic_obs, g_star):
+    """V(x, g*) for critic inputs x (..., critic_dim) -> (...)."""
+    return icrl.mlp(params["critic"], with_goal(critic_obs, g_star))[..., 0]
+
+
+# ----------------------------------------------------------------------------------------
+# 2. Action heads, called as icrl's heads are: (key, actor output, mask, config, deterministic)
+#    -> icrl.ActorOut(executed action, stored action, log pi(stored action))
+# ----------------------------------------------------------------------------------------
+def categorical_head(key, out, mask, config: Config, deterministic=False):
+    """Logits (B, n) -> a ~ Categorical (argmax if deterministic); masked actions have probability 0."""
+    logits = icrl.mask_logits(out, mask)
+    action = jnp.argmax(logits, axis=-1) if deterministic else jax.random.categorical(key, logits)
+    return icrl.ActorOut(action, action, log_prob_entropy(out, action, mask, "discrete")[0])
+
+
+def gaussian_head(key, out, mask, config: Config, deterministic=False):
+    """Mean and log std (B, 2 dim) -> u ~ N(mean, std); the env executes clip(u, -1, 1).
+
+    The buffer keeps u: its Gaussian log-prob is exact, where tanh would need atanh of
+    actions at the bounds (the clip is outside the policy, as in PureJaxRL and CleanRL).
+    """
+    mean, log_std = jnp.split(out, 2, axis=-1)
+    u = mean if deterministic else mean + jnp.exp(jnp.clip(log_std, -5.0, 2.0)) * jax.random.normal(key, mean.shape)
+    return icrl.ActorOut(jnp.clip(u, -1.0, 1.0), u, log_prob_entropy(out, u, mask, "continuous")[0])
+
+
+def log_prob_entropy(out, action, mask, kind):
+    """log pi(a | o, g) of stored actions and the policy's entropy, both (B,).
+
+    out: actor output (B, n) or (B, 2 dim); action: (B,) ints or (B, dim) pre-clip samples.
+    """
+    if kind == "discrete":
+        log_p = jax.nn.log_softmax(icrl.mask_logits(out, mask), axis=-1)        # (B, n)
+        taken = jnp.take_along_axis(log_p, action[:, None].astype(jnp.int32), axis=-1)[:, 0]
+        return taken, -(jnp.exp(log_p) * log_p).sum(-1)      # masked: 0 * -1e9 = 0, no nan
+    mean, log_std = jnp.split(out, 2, axis=-1)
+    log_std = jnp.clip(log_std, -5.0, 2.0)
+    gauss = -0.5 * (((action - mean) / jnp.exp(log_std)) ** 2 + 2 * log_std + jnp.log(2 * jnp.pi))
+    return gauss.sum(-1), (log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e)).sum(-1)
+
+
+# ----------------------------------------------------------------------------------------
+# 3. Returns: generalised advantage estimation
+# ----------------------------------------------------------------------------------------
+def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
+    """Advantages and returns of a rollout, both (T, B); returns = advantages + values.
+
+    rewards, values: (T, B) time-major; dones: (T, B) bool or float, dones[t] = the episode
+    ended at step t; last_value: (B,) = V(s_T). With V_T = last_value,
+        delta_t = r_t + gamma (1 - d_t) V_{t+1} - V_t,   A_t = delta_t + gamma lambda (1 - d_t) A_{t+1}.
+    A time-limit end is treated as terminal too: the next value belongs to another episode.
+    """
+    T, B = jnp.shape(rewards)[0], jnp.shape(last_value)[0]
+    for name, x in (("rewards", rewards), ("values", values), ("dones", dones)):
+        if jnp.shape(x) != (T, B):
+            raise ValueError(f"compute_gae: {name} must have shape (T, B) = {(T, B)} like rewards and "
+                             f"last_value (B,), got {jnp.shape(x)}")
+    not_done = 1.0 - jnp.asarray(dones, jnp.float32)
+    next_values = jnp.concatenate([values[1:], last_value[None]], axis=0)   # V_{t+1}
+    deltas = rewards + gamma * not_done * next_values - values
+
+    def back(advantage_next, xs):                                           # walk backwards in time
+        delta, live = xs
+        advantage = delta + gamma * gae_lambda * live * advantage_next
+        return advantage, advantage
+
+    _, advantages = jax.lax.scan(back, jnp.zeros_like(last_value, jnp.float32), (deltas, not_done), reverse=True)
+    return advantages, advantages + values
+
+
+# ----------------------------------------------------------------------------------------
+# 4. The clipped objective and one epoch of minibatch updates
+# ----------------------------------------------------------------------------------------
+class Transition(NamedTuple):
+    obs: jax.Array         # (..., obs_dim) o_t of one agent
+    critic_obs: jax.Array  # (..., critic_dim) what V sees: o_t (IPPO) or the world state (MAPPO)
+    mask: jax.Array        # (..., n) valid actions at o_t, (..., 0) without a mask
+    action: jax.Array      # (...,) int or (..., dim) the stored action (continuous: before clipping)
+    log_prob: jax.Array    # (...,) log pi_old(a_t | o_t, g*), at collection
+    value: jax.Array       # (...,) V_old(x_t), at collection
+    reward: jax.Array      # (...,) r_t, shared by an env's agents
+    done: jax.Array        # (...,) bool, the episode ended at step t
+
+
+def clipped_surrogate(log_prob, old_log_prob, advantages, clip_eps):
+    """PPO's clipped objective as a loss: -mean(min(r A, clip(r, 1 - eps, 1 + eps) A)).
+
+    r = pi / pi_old. The min takes the clipped term where the ratio has moved past the clip
+    in A's favour (r > 1 + eps with A > 0, r < 1 - eps with A < 0); that term is constant in
+    the parameters, so those rows pull no further: the policy stays near pi_old.
+    All inputs (B,).
+    """
+    ratio = jnp.exp(log_prob - old_log_prob)
+    clipped = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
+    return -jnp.mean(jnp.minimum(ratio * advantages, clipped * advantages))
+
+
+def ppo_loss(params, batch: Transition, advantages, targets, g_star, config: Config, kind):
+    """Clipped surrogate + vf_coef x clipped value loss - ent_coef x entropy, over (B,) rows."""
+    out = icrl.mlp(params["actor"], with_goal(batch.obs, g_star))
+    log_prob, entropy = log_prob_entropy(out, batch.action, batch.mask, kind)
+    policy_loss = clipped_surrogate(log_prob, batch.log_prob, advantages, config.clip_eps)
+    # The value is clipped around its old estimate, as in PureJaxRL and the MAPPO paper.
+    v = value(params, batch.critic_obs, g_star)
+    v_clipped = batch.value + jnp.clip(v - batch.value, -config.clip_eps, config.clip_eps)
+    value_loss = 0.5 * jnp.mean(jnp.maximum((v - targets) ** 2, (v_clipped - targets) ** 2))
+    entropy = entropy.mean()
+    log_ratio = log_prob - batch.log_prob
+    info = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
+            "approx_kl": jnp.mean(jnp.exp(log_ratio) - 1.0 - log_ratio),     # >= 0 (Schulman's k3)
+            "clip_fraction": jnp.mean(jnp.abs(jnp.exp(log_ratio) - 1.0) > config.clip_eps)}
+    return policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy, info
+
+
+def optimizer(config: Config):
+    return optax.chain(optax.clip_by_global_norm(config.max_grad_norm), optax.adam(config.lr, eps=1e-5))
+
+
+def update_epoch(state: icrl.TrainState, traj: Transition, last_value, key, config: Config, g_star, kind):
+    """GAE over the rollout (leaves (T, E, N, ...)), then update_epochs shuffled passes of
+    num_minibatches gradient steps. Returns the new state and the losses' means."""
+    T, E, N = traj.done.shape
+    columns = lambda x: x.reshape(T, E * N)                          # each (env, agent) a column
+    advantages, targets = compute_gae(columns(traj.reward), columns(traj.value), columns(traj.done),
+                                      last_value.reshape(E * N), config.gamma, config.gae_lambda)
+    rows = jax.tree.map(lambda x: x.reshape(T * E * N, *x.shape[3:]), traj)
+    data = (rows, advantages.reshape(-1), targets.reshape(-1))
+
+    def one_step(state, minibatch):
+        batch, adv, target = minibatch
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)   # per-minibatch normalisation (PureJaxRL)
+        (_, info), grads = jax.value_and_grad(ppo_loss, has_aux=True)(
+            state.params, batch, adv, target, g_star, config, kind)
+        updates, opt_state = optimizer(config).update(grads, state.opt_state, state.params)
+        return icrl.TrainState(optax.apply_updates(state.params, updates), opt_state), info
+
+    def one_pass(state, k):
+        order = jax.random.permutation(k, T * E * N)
+        shuffled = jax.tree.map(lambda x: x[order].reshape(config.num_minibatches, -1, *x.shape[1:]), data)
+        return jax.lax.scan(one_step, state, shuffled)
+
+    state, info = jax.lax.scan(one_pass, state, jax.random.split(key, config.update_epochs))
+    return state, jax.tree.map(jnp.mean, info)
+
+
+# ----------------------------------------------------------------------------------------
+# 5. The loop: collect on g* with icrl's acting, update, evaluate with icrl's evaluation
+# ----------------------------------------------------------------------------------------
+def goal_reward(obs, next_obs, done, info):
+    """The paper's sparse reward: 1.0 at each step in the goal state, else 0. -> (E,)."""
+    if "goal_reached" not in info:
+        raise ValueError("this environment reports no info['goal_reached'] (the sparse goal reward); "
+                         "add it to its step(), or pass reward_fn")
+    return jnp.asarray(info["goal_reached"], jnp.float32)
+
+
+class Setup(NamedTuple):
+    """What make_train wires into the loop besides the config."""
+    algo: str              # "ippo" or "mappo": what the critic sees
+    kind: str              # "discrete" or "continuous" actions
+    reward_fn: Callable    # (obs, next_obs, done, info) -> (E,); next_obs at a done step is a reset's
+    pieces: icrl.Pieces    # m_g, g* and the head, as icrl's acting and evaluation take them
+
+
+def acting_pieces(env) -> icrl.Pieces:
+    """The parts of icrl.Pieces that acting and evaluation use; the losses' stay None."""
+    head = categorical_head if env.action_spec.kind == "discrete" else gaussian_head
+    return icrl.Pieces(None, None, env.m_g, jnp.asarray(env.g_star, jnp.float32), head, math.nan)
+
+
+def critic_input(envs: icrl.BatchedEnv, runner: icrl.Runner, algo):
+    """What the critic sees now, (E, N, critic_dim): the observations or the world state."""
+    return runner.obs if algo == "ippo" else jnp.asarray(envs.world_state(runner.env_state))
+
+
+@jax.jit
+def record(params, g_star, obs, x, mask, out, reward, done):
+    """This step's Transition, leaves (E, N, ...); the env's reward and done go to all its agents."""
+    E, N = obs.shape[:2]
+    if reward.shape != (E,):
+        raise ValueError(f"reward_fn must return one reward per environment, shape {(E,)}, got {reward.shape}")
+    per_agent = lambda v: jnp.broadcast_to(v[:, None], (E, N))
+    return Transition(obs, x, mask, out.critic_action, out.log_prob, value(params, x, g_star),
+                      per_agent(reward.astype(jnp.float32)), per_agent(done))
+
+
+def rollout_step(envs: icrl.BatchedEnv, params, config: Config, setup: Setup, runner: icrl.Runner, key):
+    """All agents of all environments act on g* (icrl.act_on_goal); one env step."""
+    k_act, k_env = jax.random.split(key)
+    p = setup.pieces
+    mask = jnp.asarray(envs.action_mask(runner.env_state))                  # (E, N, n)
+    x = critic_input(envs, runner, setup.algo)
+    out = icrl.act_on_goal(params, k_act, runner.obs, mask, p.g_star, config, p.head, False)
+    obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
+    obs, done = jnp.asarray(obs), jnp.asarray(done)
+    reward = jnp.asarray(setup.reward_fn(runner.obs, obs, done, info))
+    transition = record(params, p.g_star, runner.obs, x, mask, out, reward, done)
+    runner = icrl.Runner(env_state, obs, runner.episode_id + done.astype(jnp.int32))
+    return runner, (transition, done, jnp.asarray(info["success"]))
+
+
+def rollout(envs, params, config, setup, runner, key):
+    """unroll_length steps: inside lax.scan for JAX envs, a Python loop for host envs (as icrl.rollout)."""
+    step = lambda r, k: rollout_step(envs, params, config, setup, r, k)
+    keys = jax.random.split(key, config.unroll_length)
+    if envs.is_jax:
+        return jax.lax.scan(step, runner, keys)
+    outs = []
+    for k in keys:
+        runner, out = step(runner, k)
+        outs.append(out)
+    return runner, jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+
+def collect(envs, config, setup, params, runner, key):
+    """One epoch of data: (runner, trajectory (T, E, N, ...), V(x_T) (E, N), statistics).
+    train_success is nan in an epoch where no episode ended."""
+    runner, (traj, done, success) = rollout(envs, params, config, setup, runner, key)
+    last_value = value(params, critic_input(envs, runner, setup.algo), setup.pieces.g_star)
+    episodes = done.sum()
+    return runner, traj, last_value, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
+
+
+def init_run(envs, env, config, setup, critic_dim, key):
+    """Fresh parameters, optimiser state and environments for one seed."""
+    k_init, k_reset = jax.random.split(key)
+    obs, env_state = envs.reset(k_reset)
+    runner = icrl.Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
+    params = init_params(k_init, env.obs_dim, env.action_spec, setup.pieces.g_star.shape[0], critic_dim, config)
+    return icrl.TrainState(params, optimizer(config).init(params)), runner
+
+
+def epoch_keys(key, epoch):
+    """One epoch's keys (collect, update, evaluate), from the run's key and the epoch number,
+    so that a seed draws the same numbers alone or vmapped beside others."""
+    k_collect, k_update, k_eval = jax.random.split(jax.random.fold_in(key, epoch), 3)
+    return k_collect, k_update, k_eval
+
+
+class Run(NamedTuple):
+    """The compiled pieces of a run (of one seed, or of several vmapped over a leading axis)."""
+    init: Callable         # key -> (TrainState, Runner)
+    keys: Callable         # key, epoch -> (k_collect, k_update, k_eval)
+    collect: Callable      # params, runner, key -> (runner, trajectory, last_value, statistics)
+    update: Callable       # state, trajectory, last_value, key -> (state, losses)
+    evaluate: Callable     # params, key -> deterministic success rate
+
+
+def make_run(config: Config, env, algo, reward_fn, seeds=False) -> Run:
+    """Check the inputs and build the run's pieces; seeds=True vmaps them over seeds."""
+    check_config(config)
+    if algo not in ALGOS:
+        raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
+    if env is None:
+        from minicrl.envs import make_env
+        env = make_env(config.env)
+    envs = icrl.batched(env, config.num_envs)
+    if algo == "mappo" and envs.world_state is None:
+        raise ValueError("algo='mappo' needs the env's world state for its centralised critic, and this "
+                         "environment has no world_state(state) (host envs: BatchedEnv.world_state)")
+    if seeds and not env.is_jax:
+        raise ValueError("train_seeds vmaps over seeds and needs a JAX environment; for a host "
+                         "environment (is_jax=False) call make_train once per seed")
+    setup = Setup(algo, env.action_spec.kind, reward_fn or goal_reward, acting_pieces(env))
+    probe = icrl.batched(env, 1)
+    critic_dim = env.obs_dim if algo == "ippo" else \
+        np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
+    evaluate_fn = icrl.make_evaluate(env, config, setup.pieces, config.eval_envs)
+    pieces = Run(init=partial(init_run, envs, env, config, setup, critic_dim), keys=epoch_keys,
+                 collect=partial(collect, envs, config, setup),
+                 update=partial(update_epoch, config=config, g_star=setup.pieces.g_star, kind=setup.kind),
+                 evaluate=evaluate_fn)
+    if seeds:
+        return Run(*(jax.jit(jax.vmap(f, in_axes=(0, None) if f is epoch_keys else 0)) for f in pieces))
+    jit_if_jax = jax.jit if env.is_jax else (lambda f: f)   # host envs: a Python loop around jitted halves
+    return pieces._replace(init=jit_if_jax(pieces.init), keys=jax.jit(epoch_keys),
+                           collect=jit_if_jax(pieces.collect), update=jax.jit(pieces.update))
+
+
+def run_epochs(run: Run, key, config: Config):
+    """The loop of train() and train_seeds(): collect, update, evaluate, log one row per epoch.
+    Row values are scalars for one seed, (S,) arrays for several."""
+    steps_per_epoch = config.num_envs * config.unroll_length       # env steps, not agent steps
+    state, runner = run.init(key)
+    rows, start = [], time.perf_counter()
+    for epoch in range(1, config.num_epochs + 1):
+        k_collect, k_update, k_eval = run.keys(key, epoch)
+        runner, traj, last_value, row = run.collect(state.params, runner, k_collect)
+        state, info = run.update(state, traj, last_value, k_update)
+        icrl.check_finite(jax.tree.map(jnp.sum, info), epoch)   # the sum is nan if any seed's is
+        row.update(info)
+        last = epoch == config.num_epochs or (
+            config.max_seconds is not None and time.perf_counter() - start >= config.max_seconds)
+        report = epoch % config.eval_every == 0 or last
+        if report:
+            row["eval_success"] = run.evaluate(state.params, k_eval)
+        row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch,
+               **{k: np.asarray(v, float) for k, v in row.items()}, "wall_time": time.perf_counter() - start}
+        rows.append(row)
+        if config.verbose and report:
+            print(progress_line(row), flush=True)
+        if last:
+            return state.params, rows
+
+
+def make_train(config: Config, env=None, algo="ippo", reward_fn=None):
+    """Wire an environment into train(key) -> (params, metrics), metrics a dict of per-epoch
+    lists named as ICRL's (epoch, env_steps, wall_time, eval_success, train_success, ...).
+
+    env defaults to make_env(config.env); algo is "ippo" or "mappo"; reward_fn(obs, next_obs,
+    done, info) -> (E,) replaces the sparse goal reward (obs (E, N, obs_dim))."""
+    run = make_run(config, env, algo, reward_fn)
+
+    def train(key):
+        params, rows = run_epochs(run, key, config)
+        names = list(dict.fromkeys(k for row in rows for k in row))
+        scalar = lambda v: v.item() if isinstance(v, np.ndarray) else v   # epoch, env_steps stay ints
+        return params, {k: [scalar(row.get(k, math.nan)) for row in rows] for k in names}
+
+    return train
+
+
+def train_seeds(config: Config, keys, env=None, algo="ippo", reward_fn=None):
+    """Several seeds at once, vmapped (JAX envs): keys (S, 2) -> (params with a leading S axis,
+    {name: np.ndarray (S, epochs)}). Seed k gives what make_train gives with keys[k]; a time
+    budget (max_seconds) is shared by all seeds."""
+    run = make_run(config, env, algo, reward_fn, seeds=True)
+    params, rows = run_epochs(run, jnp.asarray(keys), config)
+    S = len(keys)
+    names = list(dict.fromkeys(k for row in rows for k in row))
+    return params, {k: np.stack([np.broadcast_to(row.get(k, math.nan), (S,)) for row in rows], axis=1)
+                    for k in names}
+
+
+def evaluate(params, env, key, config: Config = Config(), num_envs=None):
+    """Deterministic success rate on g*, first episode of each env (icrl.evaluate_envs)."""
+    return float(icrl.make_evaluate(env, config, acting_pieces(env), num_envs or config.eval_envs)(params, key))
+
+
+def progress_line(row):
+    get = lambda k: float(np.mean(row.get(k, math.nan)))   # the mean over seeds, if several
+    return (f"epoch {row['epoch']:4d} | env steps {row['env_steps']:8d} | "
+            f"{row['env_steps'] / row['wall_time']:7.0f} steps/s | eval success {get('eval_success'):.2f} | "
+            f"train success {get('train_success'):.2f} | value loss {get('value_loss'):.4f} | "
+            f"entropy {get('entropy'):.2f} | approx kl {get('approx_kl'):.4f}")
