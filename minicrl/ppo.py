@@ -259,7 +259,8 @@ def update_epoch(state: icrl.TrainState, traj: Transition, last_value, key, conf
 
     def one_pass(state, k):
         order = jax.random.permutation(k, T * E * N)
-        shuffled = jax.tree.map(lambda x: x[order].reshape(config.num_minibatches, -1, *x.shape[1:]), data)
+        size = T * E * N // config.num_minibatches
+        shuffled = jax.tree.map(lambda x: x[order].reshape(config.num_minibatches, size, *x.shape[1:]), data)
         return jax.lax.scan(one_step, state, shuffled)
 
     state, info = jax.lax.scan(one_pass, state, jax.random.split(key, config.update_epochs))
