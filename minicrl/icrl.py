@@ -324,6 +324,8 @@ class Pieces(NamedTuple):
     g_star: jax.Array        # (goal_dim,) the commanded goal, used only when acting
     head: Callable           # action head: (key, actor output, mask, config, deterministic)
     target_entropy: float    # what alpha steers the policy's entropy towards
+    sample_batch: Callable   # sample_batch(key, buffer, future, batch_size) -> Batch
+    actor_loss: Callable     # actor_loss(actor_params, params, key, batch, config, head) -> (loss, entropy)
 
 
 def critic_loss(critic_params, batch: Batch, config: Config, loss_fn=infonce_loss):
@@ -361,7 +363,7 @@ class TrainState(NamedTuple):
 def update_step(state: TrainState, batch: Batch, key, config: Config, pieces: Pieces):
     """One gradient step of actor, alpha and critic, all from the same parameters and batch."""
     params = state.params
-    (a_loss, entropy), g_actor = jax.value_and_grad(actor_loss, has_aux=True)(
+    (a_loss, entropy), g_actor = jax.value_and_grad(pieces.actor_loss, has_aux=True)(
         params["actor"], params, key, batch, config, pieces.head)
     g_alpha = jax.grad(alpha_loss)(params["log_alpha"], entropy, pieces.target_entropy)
     critic_params = {"phi": params["phi"], "psi": params["psi"]}
@@ -425,7 +427,7 @@ def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces:
 
     def one_step(state, k):
         k_batch, k_update = jax.random.split(k)
-        batch = sample_batch(k_batch, buffer, future, config.batch_size)
+        batch = pieces.sample_batch(k_batch, buffer, future, config.batch_size)
         return update_step(state, batch, k_update, config, pieces)
 
     keys = jax.random.split(k_steps, config.updates_per_epoch)
@@ -532,7 +534,7 @@ def evaluate_envs(envs, config, pieces, episode_limit, params, key):
 
 
 def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future_indices,
-                m_g=None, g_star=None, head=None):
+                m_g=None, g_star=None, head=None, sample_batch=sample_batch, actor_loss=actor_loss):
     """The env's own goal map, commanded goal and action head, unless replaced; checked."""
     g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
     m_g = m_g or env.m_g
@@ -545,7 +547,8 @@ def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future
     target = config.target_entropy
     if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
         target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
-    return Pieces(loss_fn, relabel, m_g, g_star, head or default_head(spec), float(target))
+    return Pieces(loss_fn, relabel, m_g, g_star, head or default_head(spec), float(target),
+                  sample_batch, actor_loss)
 
 
 def make_evaluate(env, config: Config, pieces: Pieces, num_envs):
@@ -563,8 +566,8 @@ def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None 
 def make_train(config: Config, env=None, **overrides):
     """Wire an environment and the pieces into train(key) -> (params, metrics).
 
-    overrides: loss_fn, relabel, m_g, g_star, head (see Pieces); the rest comes from `env`,
-    which defaults to make_env(config.env). metrics: a dict of per-epoch lists.
+    overrides: loss_fn, relabel, m_g, g_star, head, sample_batch, actor_loss (see Pieces); the
+    rest comes from `env`, which defaults to make_env(config.env). metrics: per-epoch lists.
     """
     check_config(config)
     if env is None:

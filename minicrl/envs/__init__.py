@@ -24,7 +24,7 @@ class ActionSpec(NamedTuple):
 def make_env(name: str, **kwargs):
     """An environment by name, e.g. make_env("grid:maze"); kwargs go to its constructor."""
     from minicrl.envs import grid
-    known = {"grid:maze": grid.maze, "grid:switches": grid.switches}
+    known = {"grid:maze": grid.maze, "grid:switches": grid.switches, "grid:rendezvous": grid.rendezvous}
     if name not in known:
         raise ValueError(f"unknown environment {name!r}; known environments: {', '.join(sorted(known))}")
     return known[name](**kwargs)

@@ -1,4 +1,4 @@
-"""Grid worlds in JAX: a single-agent maze and a two-agent switch task.
+"""Grid worlds in JAX: a single-agent maze, a two-agent switch task and a rendezvous.
 
 Layouts are strings: '#' wall, '.' free, 'T' target (a cell the goal asks to be occupied).
 Agents move stay / up / right / down / left; moves into a wall are masked (action_mask), so
@@ -13,6 +13,9 @@ cell (H*W); g* puts one agent on every target. goal="targets" keeps only the tar
 treats as negatives; notebook 03 compares the two).
 An episode ends one step after every target is occupied, so the goal state is observed and
 reaches the replay buffer, or after max_steps.
+Rendezvous (goal="meet"): success when all agents share a cell, any cell. No occupancy map can
+command "meet anywhere", so the env's own m_g is the 1 bit "met" (g* = [1]); exercise 03 asks
+for a better goal map.
 """
 from __future__ import annotations
 
@@ -40,6 +43,16 @@ MAZE = (  # 7 x 7 inside its walls, two loops; the farthest cell is 16 steps fro
     "#########",
 )
 
+RENDEZVOUS = (  # two rooms joined by a door; the agents meet on any cell
+    "###########",
+    "#....#....#",
+    "#....#....#",
+    "#.........#",
+    "#....#....#",
+    "#....#....#",
+    "###########",
+)
+
 SWITCHES = (  # two rooms joined by a door; each switch needs its own agent
     "#########",
     "#T..#...#",
@@ -62,7 +75,7 @@ class GridEnv:
     layout: tuple = MAZE
     num_agents: int = 1
     max_steps: int = 40
-    goal: str = "occupancy"     # m_g: "occupancy" (H*W) or "targets" (one entry per target)
+    goal: str = "occupancy"     # m_g: "occupancy" (H*W), "targets" (one per target), "meet" (1)
     is_jax = True
 
     def __post_init__(self):
@@ -72,8 +85,8 @@ class GridEnv:
         border = self.layout[0] + self.layout[-1] + "".join(r[0] + r[-1] for r in self.layout)
         if set(border) != {"#"}:
             raise ValueError("layout must be surrounded by walls '#': agents may not leave the grid")
-        if self.goal not in ("occupancy", "targets"):
-            raise ValueError(f"goal must be 'occupancy' or 'targets', got {self.goal!r}")
+        if self.goal not in ("occupancy", "targets", "meet"):
+            raise ValueError(f"goal must be 'occupancy', 'targets' or 'meet', got {self.goal!r}")
         if self.num_agents < 1 or self.max_steps < 1:
             raise ValueError("num_agents and max_steps must be positive")
 
@@ -113,7 +126,7 @@ class GridEnv:
 
     @property
     def goal_dim(self):
-        return self.num_cells if self.goal == "occupancy" else len(self.targets)
+        return {"occupancy": self.num_cells, "targets": len(self.targets), "meet": 1}[self.goal]
 
     @property
     def episode_limit(self):
@@ -123,7 +136,7 @@ class GridEnv:
     def g_star(self):
         occupancy = np.zeros(self.num_cells, np.float32)
         occupancy[self.cell_index(self.targets)] = 1.0
-        return occupancy if self.goal == "occupancy" else np.ones(len(self.targets), np.float32)
+        return occupancy if self.goal == "occupancy" else np.ones(self.goal_dim, np.float32)
 
     def cell_index(self, pos):
         return pos[..., 0] * self.shape[1] + pos[..., 1]
@@ -140,7 +153,13 @@ class GridEnv:
     def m_g(self, obs):
         """Goal map: joint observation (N, obs_dim) -> achieved goal (goal_dim,)."""
         occupancy = obs[:, : self.num_cells].sum(0)                   # (H*W,)
+        if self.goal == "meet":                                        # 1 bit: all on one cell
+            return (occupancy.max() == self.num_agents).astype(jnp.float32)[None]
         return occupancy if self.goal == "occupancy" else occupancy[self.cell_index(self.targets)]
+
+    def goal_reached(self, pos):
+        """The success test: every target occupied, or for "meet" every agent on one cell."""
+        return (pos == pos[:1]).all() if self.goal == "meet" else self.all_targets_occupied(pos)
 
     def all_targets_occupied(self, pos):
         on = (pos[:, None, :] == jnp.asarray(self.targets)[None]).all(-1)  # (N, num_targets)
@@ -155,7 +174,7 @@ class GridEnv:
         """actions: (N,) ints in 0..4. Returns (obs, state, done, info), reset on done."""
         new = state.pos + jnp.asarray(MOVES)[actions]
         pos = jnp.where(jnp.asarray(self.walls)[new[:, 0], new[:, 1]][:, None], state.pos, new)
-        t, reached = state.t + 1, self.all_targets_occupied(pos)
+        t, reached = state.t + 1, self.goal_reached(pos)
         success = state.reached                       # the goal state was seen last step
         done = success | ((t >= self.max_steps) & ~reached)
         reset_obs, reset_state = self.reset(key)
@@ -188,3 +207,8 @@ def maze(**kwargs):
 def switches(**kwargs):
     """grid:switches, two agents, goal = both switches occupied at once."""
     return GridEnv(**{"layout": SWITCHES, "num_agents": 2, "max_steps": 40, **kwargs})
+
+
+def rendezvous(**kwargs):
+    """grid:rendezvous, two agents, goal = stand on the same cell, anywhere."""
+    return GridEnv(**{"layout": RENDEZVOUS, "num_agents": 2, "max_steps": 40, "goal": "meet", **kwargs})

@@ -1,0 +1,54 @@
+"""Exercise 02: hindsight relabeling and the critic's batch (notebook ex02_relabeling.ipynb).
+
+TASK. The replay buffer stores trajectories as (T, C) columns (C = env x agent), oldest row
+first, with an episode id per step. No reward exists: the critic's positive goal for step t
+is the goal achieved Delta steps later *in the same episode*. Write
+  1. sample_future_indices(key, episode_id, gamma): for every (t, c) a future time index
+     t' = t + Delta with P(Delta = k) proportional to gamma^(k-1), k = 1 .. L, where L is the
+     number of steps left in t's episode in column c. The buffer's last row also ends an
+     episode. This is a geometric Geom(1 - gamma) *truncated* at L (renormalised over
+     1 .. L), not clipped (clipping would pile the tail's mass onto k = L).
+  2. sample_batch(key, buffer, future, batch_size): batch_size (t, c) pairs drawn uniformly
+     from the filled rows, each with the goal stored at (future[t, c], c).
+Both must run under jax.jit (gamma and batch_size are Python numbers, buffer.size is an
+array: no Python `if` or int() on it).
+
+Conventions of the oracle (minicrl/icrl.py), which the grader compares you with:
+  * Delta >= 1: a step is never its own future, except
+  * t' = t at an episode's last step (L = 0), including the buffer's last row;
+  * a t' never crosses into the next episode (a goal from another episode is a lie);
+  * the buffer keeps its newest `buffer.size` rows at the END: rows T - size .. T - 1 are
+    filled, the rows before them are empty (episode id -1) and must never be sampled.
+The grader checks distributions (chi-square tests), so any correct use of jax.random passes.
+Grade with:  make grade
+"""
+import jax
+import jax.numpy as jnp
+
+from minicrl import icrl
+
+
+def sample_future_indices(key, episode_id, gamma):
+    """Future index t' for every (t, c). episode_id: (T, C) ints -> (T, C) ints (same dtype).
+
+    gamma: a float in (0, 1). t' = t + Delta inside t's episode, t' = t where none is left.
+    """
+    raise NotImplementedError(
+        "sample_future_indices: first find, for every (t, c), the last step of t's episode "
+        "(the next row has another id, or t = T - 1); L = last - t. Then draw Delta in 1..L "
+        "with P(Delta = k) ~ gamma^(k-1), e.g. by inverting the truncated CDF "
+        "(1 - gamma^k) / (1 - gamma^L) at a uniform u; use jnp.where for L = 0")
+
+
+def sample_batch(key, buffer, future, batch_size):
+    """batch_size uniform (t, c) pairs of the filled rows -> icrl.Batch(obs, action, mask, goal).
+
+    buffer: icrl.Buffer, buffer.data leaves (T, C, ...), buffer.size () filled rows at the end.
+    future: (T, C) ints from sample_future_indices. Returns an icrl.Batch with
+    obs (batch_size, obs_dim), action (batch_size, action_dim), mask (batch_size, n) taken at
+    (t, c), and goal (batch_size, goal_dim) taken at (future[t, c], c).
+    """
+    raise NotImplementedError(
+        "sample_batch: draw t in [T - buffer.size, T) and c in [0, C) with jax.random.randint, "
+        "index buffer.data.obs[t, c] (and action, mask), and the goal at "
+        "buffer.data.goal[future[t, c], c]")

@@ -1,0 +1,371 @@
+"""The grader: which folder it grades, one child process per exercise, points and a report.
+
+    pytest tests/grading                       grades solutions/
+    pytest tests/grading --impl exercises      grades the shipped stubs (or any folder: --impl PATH,
+                                               or the environment variable MINICRL_IMPL)
+    pytest tests/grading --results-json r.json writes the grade in the Gradescope format
+
+The test files are ordinary pytest files. In this (parent) process their tests are not run:
+the first test of each exercise file starts a child pytest on that file (gradelib.run_exercise)
+that imports the graded file and runs its tests, and each test here reports the child's result.
+So a hang, a crash or an import error costs that exercise's points, never the grade.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+import traceback
+
+import pytest
+
+sys.path.insert(0, str(pathlib.Path(__file__).parent))
+import gradelib  # noqa: E402
+
+HERE = pathlib.Path(__file__).parent
+CHILD = None          # the child's spec (a dict) when this process is a child
+RESULTS = {}          # parent: nodeid -> child result; test file -> whether its child ran
+GRADES = {}           # parent: nodeid -> (item info, passed, message) for the summary
+
+
+def pytest_addoption(parser):
+    group = parser.getgroup("grading", "minicrl exercise grader")
+    group.addoption("--impl", default=None,
+                    help="folder to grade: solutions (default), exercises, workspace or a path "
+                         "(env MINICRL_IMPL)")
+    group.addoption("--results-json", default=None, help="write the grade as Gradescope JSON here")
+    group.addoption("--grading-timeout", type=float, default=300.0,
+                    help="seconds one test may run (learning checks: 3x) before it is failed")
+    group.addoption("--grading-child", default=None, help=argparse.SUPPRESS)  # internal
+
+
+def option(config, name, default=None):
+    try:
+        value = config.getoption(name)
+    except ValueError:        # this conftest was loaded after the options were parsed
+        return default
+    return default if value is None else value
+
+
+def impl_value(config):
+    return option(config, "impl") or os.environ.get("MINICRL_IMPL") or "solutions"
+
+
+def pytest_configure(config):
+    global CHILD
+    config.addinivalue_line("markers", "grades(function, points=1): the exercise function a test grades")
+    spec = option(config, "grading_child")
+    if spec:
+        CHILD = json.loads(pathlib.Path(spec).read_text())
+        CHILD["file"] = open(CHILD["results"], "a", buffering=1)
+    else:
+        config._grading_impl = gradelib.resolve_impl(impl_value(config)) if is_grading_run(config) else None
+
+
+def is_grading_run(config):
+    return any(pathlib.Path(a.split("::")[0]).resolve().is_relative_to(HERE) or
+               HERE.is_relative_to(pathlib.Path(a.split("::")[0]).resolve())
+               for a in (config.args or ["."]))
+
+
+def pytest_ignore_collect(collection_path, config):
+    # The grader's own tests (mutants, alternatives, stubs) belong to the solutions run only:
+    # a learner's `make grade` grades the learner, nothing else.
+    if collection_path.name == "test_grader.py":
+        return CHILD is not None or impl_value(config) != "solutions" or None
+    return None
+
+
+def exercise_of(item):
+    stem = pathlib.Path(str(item.fspath)).stem.removeprefix("test_")
+    return stem if stem in gradelib.EXERCISES else None
+
+
+def grades_marker(item):
+    mark = item.get_closest_marker("grades")
+    if mark is None:
+        return None, 1.0
+    return mark.args[0], float(mark.kwargs.get("points", 1))
+
+
+def event(**fields):
+    CHILD["file"].write(json.dumps(fields) + "\n")
+
+
+# ----------------------------------------------------------------------------------------
+# Fixtures the test files use. In the parent they are placeholders (nothing is imported).
+# ----------------------------------------------------------------------------------------
+class Learner:
+    """The graded file's functions by name, after the honesty checks."""
+
+    def __init__(self, module, error, path):
+        self.module, self.error, self.path = module, error, path
+        self.oracle = gradelib.oracle()
+
+    def __getattr__(self, name):
+        if self.error is not None:
+            raise self.error
+        fn = getattr(self.module, name, None)
+        if fn is None:
+            raise ImportError(f"{self.path.name} defines no function `{name}`: keep the stub's "
+                              f"names and signatures")
+        theirs = getattr(self.oracle, name, None)
+        if fn is theirs or getattr(fn, "__wrapped__", None) is theirs and theirs is not None:
+            raise gradelib.OracleCalled(f"{name} is minicrl's own {name} re-exported (the oracle): "
+                                        f"the exercise is to write it yourself, so it scores 0")
+        return fn
+
+
+@pytest.fixture(scope="module")
+def impl_entry(request):
+    if CHILD is None:
+        return None
+    return getattr(request, "param", None) or CHILD["impls"][0]
+
+
+LOADED = {}           # child: graded file -> Learner, imported before the first test
+
+
+def load(path, exercise):
+    """Import a graded file once; an import that raises becomes every test's failure message."""
+    if path not in LOADED:
+        event(event="importing", impl=str(path))
+        try:
+            LOADED[path] = Learner(gradelib.load_learner(path, exercise), None, path)
+        except BaseException as e:   # noqa: BLE001  (a learner's import may raise anything)
+            frames = [f for f in traceback.extract_tb(e.__traceback__) if f.filename == str(path)]
+            where = f" (line {frames[-1].lineno}: `{frames[-1].line}`)" if frames else ""
+            LOADED[path] = Learner(None, ImportError(f"could not import {path}: {type(e).__name__}: {e}{where}"), path)
+        event(event="imported", impl=str(path))
+    return LOADED[path]
+
+
+@pytest.fixture(scope="module")
+def learner(request, impl_entry):
+    if CHILD is None:
+        return None
+    exercise = pathlib.Path(str(request.fspath)).stem.removeprefix("test_")
+    return load(pathlib.Path(impl_entry["dir"]) / f"{exercise}.py", exercise)
+
+
+@pytest.fixture(autouse=True)
+def _oracle_refuses(request):
+    """While a function is graded, the oracle's function of that name refuses; the graded
+    file's calls to the other exercise functions of its file go to the oracle's versions."""
+    function, _ = grades_marker(request.node)
+    if CHILD is None or function is None:
+        yield
+        return
+    learner = request.getfixturevalue("learner")
+    changes = []
+    if learner.module is not None:
+        ours = gradelib.oracle()
+        for other in gradelib.EXERCISES[gradelib.FUNCTION_TO_EXERCISE[function]]:
+            if other != function and hasattr(learner.module, other) and hasattr(ours, other):
+                changes.append((learner.module, other, getattr(ours, other)))
+    with gradelib.Patched(changes), gradelib.refusing([function]):
+        yield
+
+
+# ----------------------------------------------------------------------------------------
+# Child: select, run, and write one line per test
+# ----------------------------------------------------------------------------------------
+def pytest_generate_tests(metafunc):
+    if CHILD is not None and len(CHILD["impls"]) > 1 and "impl_entry" in metafunc.fixturenames:
+        metafunc.parametrize("impl_entry", CHILD["impls"], ids=[i["name"] for i in CHILD["impls"]],
+                             indirect=True, scope="module")
+
+
+def key_of(item):
+    return item.nodeid
+
+
+def impl_of(item):
+    callspec = getattr(item, "callspec", None)
+    entry = callspec.params.get("impl_entry") if callspec else None
+    return entry or (CHILD["impls"][0] if CHILD else None)
+
+
+def pytest_collection_modifyitems(config, items):
+    if CHILD is None:
+        for item in items:     # the child's watchdog times these out, not pytest-timeout
+            if exercise_of(item):
+                item.add_marker(pytest.mark.timeout(0))
+        return
+    keep = []
+    for item in items:
+        function, _ = grades_marker(item)
+        impl = impl_of(item)
+        if CHILD["nodeids"] is not None and item.nodeid not in CHILD["nodeids"]:
+            continue
+        if item.nodeid in CHILD["exclude"]:
+            continue
+        if CHILD["skip_learning"] and item.get_closest_marker("learning"):
+            continue
+        if impl.get("functions") and function not in impl["functions"]:
+            continue
+        keep.append(item)
+    config.hook.pytest_deselected(items=[i for i in items if i not in keep])
+    items[:] = keep
+    event(event="collected", keys=[[key_of(i), impl_of(i)["name"]] for i in keep])
+    for item in keep:          # import now, so that an import that hangs is timed as one
+        exercise = exercise_of(item)
+        load(pathlib.Path(impl_of(item)["dir"]) / f"{exercise}.py", exercise)
+
+
+def describe(item):
+    function, points = grades_marker(item)
+    return {"key": key_of(item), "name": item.nodeid, "function": function, "points": points,
+            "learning": item.get_closest_marker("learning") is not None,
+            "impl": impl_of(item)["name"], "test": item.originalname}
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    if CHILD is not None:
+        event(event="start", **describe(item))
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    report = outcome.get_result()
+    if CHILD is not None:
+        if call.when == "call" or (call.when == "setup" and report.failed):
+            kind, message = ("pass", "") if report.passed else translate(call.excinfo, item)
+            event(event="result", passed=report.passed, kind=kind, message=message, **describe(item))
+    elif exercise_of(item) and call.when == "call":
+        info = describe_parent(item)
+        GRADES[item.nodeid] = (info, report.passed, "" if report.passed else str(
+            getattr(report.longrepr, "reprcrash", None) and report.longrepr.reprcrash.message
+            or report.longrepr))
+
+
+TRACER_ERRORS = ("ConcretizationTypeError", "TracerBoolConversionError", "TracerArrayConversionError",
+                 "TracerIntegerConversionError", "UnexpectedTracerError", "NonConcreteBooleanIndexError")
+
+
+def translate(excinfo, item):
+    """A failure as (kind, one readable message). kind "assert": a wrong answer; "error": the
+    graded code raised (or the oracle refused)."""
+    e, function = excinfo.value, grades_marker(item)[0]
+    if isinstance(e, (gradelib.GradingFailure, AssertionError)):
+        return "assert", str(e).split("\nassert ")[0]
+    if isinstance(e, gradelib.OracleCalled):
+        return "error", str(e)
+    if isinstance(e, NotImplementedError):
+        return "error", f"{function}: NotImplementedError: {e} (the stub is not filled in yet)"
+    if isinstance(e, ImportError) and ("could not import" in str(e) or "defines no function" in str(e)):
+        return "error", str(e)
+    name = type(e).__name__
+    first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+    if name in TRACER_ERRORS:
+        return "error", (f"{function} must run under jax.jit, and it does not: it turned a traced "
+                         f"array into a Python value (an `if` or `while` on an array, float(x), "
+                         f"int(x), np.asarray(x), x.item()...). Use jnp.where, jnp.maximum or "
+                         f"jax.lax.cond instead. JAX said: {name}: {first[:300]}")
+    graded = [f for f in traceback.extract_tb(e.__traceback__)
+              if "graded_" in f.filename or "/tests/grading/" not in f.filename and
+              f.filename.endswith(tuple(f"{ex}.py" for ex in gradelib.EXERCISES))]
+    where = f" at line {graded[-1].lineno} of {pathlib.Path(graded[-1].filename).name}: `{graded[-1].line}`" \
+        if graded else ""
+    return "error", f"{function} raised {name}: {first[:400]}{where}"
+
+
+# ----------------------------------------------------------------------------------------
+# Parent: start the child of each exercise file once, report its results, sum the points
+# ----------------------------------------------------------------------------------------
+def describe_parent(item):
+    function, points = grades_marker(item)
+    return {"exercise": exercise_of(item), "function": function, "points": points,
+            "test": item.originalname, "learning": item.get_closest_marker("learning") is not None}
+
+
+def pytest_collection_finish(session):
+    if CHILD is None:
+        session.config._grading_items = [i for i in session.items if exercise_of(i)]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_pyfunc_call(pyfuncitem):
+    if CHILD is not None or not exercise_of(pyfuncitem):
+        return None
+    config = pyfuncitem.config
+    test_file = str(pyfuncitem.fspath)
+    if test_file not in RESULTS:
+        impl = config._grading_impl
+        mine = [i.nodeid for i in config._grading_items if str(i.fspath) == test_file]
+        limit = option(config, "grading_timeout", 300.0)
+        RESULTS[test_file] = {}    # set first: whatever happens, one child per file
+        RESULTS[test_file] = gradelib.run_exercise(
+            test_file, [{"name": impl.name, "dir": str(impl), "functions": None}], nodeids=mine,
+            test_limit=limit, learning_limit=3 * limit)
+    result = RESULTS[test_file].get(pyfuncitem.nodeid) or RESULTS[test_file].get("<start-up>")
+    if result is None:
+        pytest.fail("the grader lost this test's result (the child never reported it)", pytrace=False)
+    if not result["passed"]:
+        pytest.fail(result["message"], pytrace=False)
+    return True
+
+
+def fmt(x):
+    return f"{x:g}" if abs(x - round(x)) < 1e-9 else f"{x:.2f}"
+
+
+def grade_table(config):
+    """Per test function: points scored (a parametrized test's points are split over its cases)."""
+    rows = {}
+    for item in getattr(config, "_grading_items", []):
+        if item.nodeid not in GRADES:
+            continue
+        info, passed, message = GRADES[item.nodeid]
+        key = (info["exercise"], info["function"], info["test"])
+        row = rows.setdefault(key, {"cases": 0, "passed": 0, "messages": [], **info})
+        row["cases"] += 1
+        row["passed"] += passed
+        if not passed:
+            label = item.name[len(info["test"]):] or ""
+            row["messages"].append(f"{label} {message}".strip())
+    for row in rows.values():
+        row["score"] = round(row["points"] * row["passed"] / row["cases"], 2)
+    return list(rows.values())
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    if CHILD is not None or not GRADES:
+        return
+    rows = grade_table(config)
+    impl = config._grading_impl
+    write = terminalreporter.write_line
+    terminalreporter.section(f"grade of {impl.relative_to(gradelib.ROOT) if impl.is_relative_to(gradelib.ROOT) else impl}")
+    total = maximum = 0.0
+    for exercise in gradelib.EXERCISES:
+        mine = [r for r in rows if r["exercise"] == exercise]
+        if not mine:
+            continue
+        got, top = sum(r["score"] for r in mine), sum(r["points"] for r in mine)
+        total, maximum = total + got, maximum + top
+        parts = []
+        for function in gradelib.EXERCISES[exercise]:
+            fr = [r for r in mine if r["function"] == function]
+            if fr:
+                parts.append(f"{function} {fmt(sum(r['score'] for r in fr))}/{fmt(sum(r['points'] for r in fr))}")
+        write(f"{exercise}: {fmt(got)}/{fmt(top)}   ({', '.join(parts)})")
+    write(f"total: {fmt(total)}/{fmt(maximum)}")
+    missed = [r for r in rows if r["score"] < r["points"]]
+    if missed:
+        write("")
+        write("what to fix first (one message per test; run pytest with -k NAME to see them all):")
+        for r in missed[:12]:
+            write(f"  {r['function']} / {r['test']}: {r['messages'][0][:600]}")
+    path = option(config, "results_json")
+    if path:
+        report = {"score": total, "max_score": maximum,
+                  "output": f"minicrl grader: {impl}",
+                  "tests": [{"name": f"{r['exercise']}: {r['function']}: {r['test']}",
+                             "score": r["score"], "max_score": r["points"],
+                             "output": "\n".join(r["messages"]) or "passed"} for r in rows]}
+        pathlib.Path(path).write_text(json.dumps(report, indent=1))
+        write(f"results written to {path}")

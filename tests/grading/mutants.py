@@ -1,0 +1,83 @@
+"""Plausible wrong answers, written as one edit each of a solution file (a "mutant").
+
+Each must pass the shape checks, run without an error, and still fail at least one grading
+test (test_grader.py::test_mutants_are_caught). `subtle` marks the mistakes that give
+almost-right numbers.
+"""
+import pathlib
+from typing import NamedTuple
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+class Mutant(NamedTuple):
+    name: str
+    exercise: str
+    function: str
+    old: str            # text of the solution file...
+    new: str            # ...replaced by this
+    subtle: bool = False
+
+
+MUTANTS = [
+    Mutant("energy: squared distance, no square root", "ex01_infonce", "energy",
+           "return -jnp.sqrt(jnp.clip(squared, 0.0, None) + 1e-6)", "return -(jnp.clip(squared, 0.0, None) + 1e-6)"),
+    Mutant("energy: sign error (+distance)", "ex01_infonce", "energy",
+           "return -jnp.sqrt(jnp.clip(squared, 0.0, None) + 1e-6)", "return jnp.sqrt(jnp.clip(squared, 0.0, None) + 1e-6)"),
+    Mutant("infonce: sign error (maximises the classification loss)", "ex01_infonce", "infonce_loss",
+           "return loss + logsumexp_penalty", "return -loss + logsumexp_penalty"),
+    Mutant("infonce: symmetric loss missing its backward half", "ex01_infonce", "infonce_loss",
+           "        loss = forward + backward", "        loss = forward"),
+    Mutant("infonce: penalty on the columns' logsumexp", "ex01_infonce", "infonce_loss",
+           "row_logsumexp = jax.nn.logsumexp(logits, axis=1)", "row_logsumexp = jax.nn.logsumexp(logits, axis=0)",
+           subtle=True),
+    Mutant("infonce: penalty not squared (the paper's Eq. 2 form)", "ex01_infonce", "infonce_loss",
+           "jnp.mean(row_logsumexp**2)", "jnp.mean(row_logsumexp)", subtle=True),
+    Mutant("relabel: Delta >= 0 instead of Delta >= 1", "ex02_relabeling", "sample_future_indices",
+           "k = jnp.ceil(", "k = jnp.floor(", subtle=True),
+    Mutant("relabel: geometric clipped at the episode's end, not truncated", "ex02_relabeling",
+           "sample_future_indices", "jnp.log(1.0 - u * (1.0 - gamma**steps_left))", "jnp.log(1.0 - u)", subtle=True),
+    Mutant("relabel: uniform offsets instead of geometric", "ex02_relabeling", "sample_future_indices",
+           "k = jnp.ceil(jnp.log(1.0 - u * (1.0 - gamma**steps_left)) / jnp.log(gamma))",
+           "k = jnp.ceil(u * steps_left)"),
+    Mutant("relabel: offsets cross into the next episode", "ex02_relabeling", "sample_future_indices",
+           "steps_left = _last_step_of_episode(episode_id) - t", "steps_left = episode_id.shape[0] - 1 - t"),
+    Mutant("batch: draws the empty rows of a partly filled buffer too", "ex02_relabeling", "sample_batch",
+           "cell = jax.random.randint(key, (batch_size,), 0, buffer.size * C)\n    t = (T - buffer.size) + cell // C",
+           "cell = jax.random.randint(key, (batch_size,), 0, T * C)\n    t = cell // C", subtle=True),
+    Mutant("batch: goal of step t, not of its future t'", "ex02_relabeling", "sample_batch",
+           "goal=data.goal[future[t, c], c]", "goal=data.goal[t, c]"),
+    Mutant("rendezvous goal: compares rows only, ignores the columns", "ex03_goal_maps", "make_rendezvous_goal",
+           "(cols[1] - cols[0]) / W])", "0.0 * cols[0]])"),
+    Mutant("switch goal: ignores where the other agents are (agent 0 only)", "ex03_goal_maps",
+           "make_switch_goal", "agents_per_cell = obs[:, : env.num_cells].sum(axis=0)",
+           "agents_per_cell = obs[0, : env.num_cells]"),
+    Mutant("gumbel: no straight-through gradient (hard is a constant)", "ex04_soft_actions", "gumbel_softmax",
+           "hard = soft + jax.lax.stop_gradient(one_hot - soft)", "hard = one_hot"),
+    Mutant("gumbel: tau divides the logits only, not the noise", "ex04_soft_actions", "gumbel_softmax",
+           "soft = jax.nn.softmax((logits + noise) / tau, axis=-1)", "soft = jax.nn.softmax(logits / tau + noise, axis=-1)",
+           subtle=True),
+    Mutant("head: forgets the action mask", "ex04_soft_actions", "discrete_head",
+           "        out = jnp.where(mask, out, -1e9)", "        out = out"),
+    Mutant("head: hard one-hot actions into the critic ('relaxed')", "ex04_soft_actions", "discrete_head",
+           '{"relaxed": soft,', '{"relaxed": hard,'),
+    Mutant("head: log_prob with the wrong sign (the entropy)", "ex04_soft_actions", "discrete_head",
+           "log_prob = jnp.sum(probs", "log_prob = -jnp.sum(probs"),
+    Mutant("actor: hard one-hot actions into the critic", "ex04_soft_actions", "actor_loss",
+           "icrl.phi(params, batch.obs, out.critic_action)",
+           "icrl.phi(params, batch.obs, jax.nn.one_hot(out.action, out.critic_action.shape[-1]))"),
+    Mutant("actor: sign error (minimises f)", "ex04_soft_actions", "actor_loss",
+           "loss = jnp.mean(alpha * out.log_prob - f)", "loss = jnp.mean(alpha * out.log_prob + f)"),
+    Mutant("actor: scores the stored batch.action, not a fresh action", "ex04_soft_actions", "actor_loss",
+           "icrl.phi(params, batch.obs, out.critic_action)", "icrl.phi(params, batch.obs, batch.action)"),
+]
+
+
+def write_mutant(mutant: Mutant, folder: pathlib.Path):
+    """folder/<exercise>.py = the solution with the mutant's one edit."""
+    text = (ROOT / "solutions" / f"{mutant.exercise}.py").read_text()
+    if text.count(mutant.old) != 1:
+        raise ValueError(f"mutant {mutant.name!r}: its text occurs {text.count(mutant.old)} times in the solution")
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{mutant.exercise}.py").write_text(text.replace(mutant.old, mutant.new))
+    return folder

@@ -1,0 +1,136 @@
+"""Grading exercise 01: energy(phi, psi) and infonce_loss(logits, kind, logsumexp_penalty).
+
+Shapes first, then values against the oracle (minicrl/icrl.py) on several random inputs and
+edge cases, then properties, then the function plugged into the oracle's training loop.
+"""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gradelib
+from gradelib import expect, expect_close, expect_shape, fail
+
+ORACLE = gradelib.jitted_oracle()
+KINDS = ("forward", "backward", "symmetric")
+
+
+def reps(seed, B, K, d, scale=1.0):
+    k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
+    return scale * jax.random.normal(k1, (B, d)), scale * jax.random.normal(k2, (K, d))
+
+
+def logits_of(seed, B, scale=3.0):
+    """A square energy-like matrix: non-symmetric, so rows and columns differ."""
+    return -scale * jnp.abs(jax.random.normal(jax.random.PRNGKey(seed), (B, B))) + \
+        jnp.eye(B) * jax.random.uniform(jax.random.PRNGKey(seed + 1), ())
+
+
+# ----------------------------------------------------------------------------------------
+# energy
+# ----------------------------------------------------------------------------------------
+@pytest.mark.grades("energy", points=1)
+def test_energy_shape(learner):
+    for B, K, d in [(4, 6, 3), (1, 1, 1), (7, 2, 16)]:
+        phi, psi = reps(0, B, K, d)
+        expect_shape("energy", jax.jit(learner.energy)(phi, psi), (B, K),
+                     f"(phi of shape {phi.shape}, psi of shape {psi.shape})")
+
+
+@pytest.mark.grades("energy", points=2)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_energy_matches_oracle(learner, seed):
+    energy = jax.jit(learner.energy)
+    for B, K, d, scale in [(5, 5, 8, 1.0), (16, 9, 4, 3.0), (3, 7, 64, 0.1), (6, 6, 1, 2.0)]:
+        phi, psi = reps(seed, B, K, d, scale)
+        expect_close("energy", energy(phi, psi), ORACLE.energy(phi, psi),
+                     f"(phi {phi.shape}, psi {psi.shape}, entries ~ N(0, {scale}^2), seed {seed})",
+                     rtol=1e-3, atol=1e-3)
+    phi, _ = reps(seed, 4, 4, 8)          # identical rows: distance 0 on the diagonal
+    expect_close("energy", energy(phi, phi), ORACLE.energy(phi, phi),
+                 "(phi == psi, so the diagonal distances are 0)", rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.grades("energy", points=1)
+def test_energy_gradient_is_finite_where_distance_is_zero(learner):
+    phi, _ = reps(3, 5, 5, 8)
+    grad = jax.jit(jax.grad(lambda p, q: jnp.trace(learner.energy(p, q)), argnums=(0, 1)))
+    g_phi, g_psi = grad(phi, phi)
+    expect(np.all(np.isfinite(g_phi)) and np.all(np.isfinite(g_psi)),
+           "energy(phi, psi) with phi == psi: the gradient of the diagonal (distance 0) is not finite; "
+           "add the 1e-6 under the square root: -sqrt(max(sq, 0) + 1e-6)")
+    phi, psi = reps(4, 5, 6, 8)
+    grad = jax.jit(jax.grad(lambda p, q, w: (w * learner.energy(p, q)).sum(), argnums=(0, 1)))
+    oracle_grad = jax.grad(lambda p, q, w: (w * ORACLE.energy(p, q)).sum(), argnums=(0, 1))
+    w = jax.random.normal(jax.random.PRNGKey(5), (5, 6))
+    for name, got, want in zip(("phi", "psi"), grad(phi, psi, w), oracle_grad(phi, psi, w)):
+        expect_close(f"the gradient of sum(w * energy(phi, psi)) with respect to {name}", got, want,
+                     " (phi (5, 8), psi (6, 8), w (5, 6) random)", rtol=1e-3, atol=1e-3)
+
+
+@pytest.mark.grades("energy", points=1)
+@pytest.mark.learning
+def test_energy_plugged_into_training_still_learns(learner):
+    from minicrl import icrl
+    with gradelib.Patched([(icrl, "energy", learner.energy)]):   # critic_loss calls icrl.energy
+        success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0)
+    gradelib.expect_learns("energy", success, gradelib.THRESHOLD["room"])
+
+
+# ----------------------------------------------------------------------------------------
+# infonce_loss
+# ----------------------------------------------------------------------------------------
+@pytest.mark.grades("infonce_loss", points=1)
+def test_infonce_shape(learner):
+    for kind in KINDS:
+        for B in (1, 4, 9):
+            loss = jax.jit(learner.infonce_loss, static_argnums=1)(logits_of(0, B), kind, 0.1)
+            expect_shape("infonce_loss", loss, (), f"(logits ({B}, {B}), kind={kind!r}): a scalar loss")
+
+
+@pytest.mark.grades("infonce_loss", points=3)
+@pytest.mark.parametrize("kind", KINDS)
+def test_infonce_matches_oracle(learner, kind):
+    loss = jax.jit(learner.infonce_loss, static_argnums=1)
+    for seed, B, scale, penalty in [(0, 5, 3.0, 0.1), (1, 32, 1.0, 0.0), (2, 8, 10.0, 1.0),
+                                    (3, 1, 2.0, 0.1), (4, 16, 0.1, 0.5)]:
+        logits = logits_of(seed, B, scale)
+        expect_close(f"infonce_loss(logits, kind={kind!r}, logsumexp_penalty={penalty})",
+                     loss(logits, kind, penalty), ORACLE.infonce_loss(logits, kind, penalty),
+                     f" on random non-symmetric ({B}, {B}) logits (seed {seed}, scale {scale})",
+                     rtol=1e-4, atol=1e-4)
+    # the gradient too: a stop_gradient in the wrong place gives the right value, no learning
+    logits = logits_of(7, 6)
+    got = jax.jit(jax.grad(learner.infonce_loss), static_argnums=1)(logits, kind, 0.1)
+    expect_close(f"the gradient of infonce_loss(logits, kind={kind!r}, 0.1) with respect to logits",
+                 got, jax.grad(ORACLE.infonce_loss)(logits, kind, 0.1), " (random (6, 6) logits)",
+                 rtol=1e-3, atol=1e-5)
+
+
+@pytest.mark.grades("infonce_loss", points=1)
+def test_infonce_is_smallest_for_the_right_pairing(learner):
+    """Positives on the diagonal: the matched logits beat every shuffled pairing."""
+    loss = jax.jit(learner.infonce_loss, static_argnums=1)
+    B = 8
+    matched = logits_of(11, B, 1.0) + 4.0 * jnp.eye(B)
+    for kind in KINDS:
+        right = float(loss(matched, kind, 0.0))
+        for seed in range(3):
+            perm = np.random.default_rng(seed).permutation(B)
+            if (perm == np.arange(B)).all():
+                continue
+            wrong = float(loss(matched[perm], kind, 0.0))
+            expect(right < wrong, f"infonce_loss(kind={kind!r}, penalty 0): logits whose diagonal "
+                                  f"holds the best pairs gave {right:.4f}, the same rows shuffled "
+                                  f"(permutation {perm.tolist()}) gave {wrong:.4f}; the right "
+                                  f"pairing must give the smaller loss")
+    ones = jnp.zeros((4, 4))
+    expect_close("infonce_loss(zeros (4, 4), 'forward', 0.0)", loss(ones, "forward", 0.0), np.log(4.0),
+                 ": with all logits equal each row is a uniform guess among 4, loss log 4")
+
+
+@pytest.mark.grades("infonce_loss", points=1)
+@pytest.mark.learning
+def test_infonce_plugged_into_training_still_learns(learner):
+    success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, loss_fn=learner.infonce_loss)
+    gradelib.expect_learns("infonce_loss", success, gradelib.THRESHOLD["room"])
