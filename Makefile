@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 # Headless and CPU-only, so the same commands work on a laptop, a server and CI.
 RUN    := MPLBACKEND=Agg JAX_PLATFORMS=cpu
 
-.PHONY: install demo test lab bench clean
+.PHONY: install demo test lab bench clean workspace grade handout
 
 install: $(STAMP)
 
@@ -31,3 +31,22 @@ bench: $(STAMP)
 
 clean:
 	rm -rf runs .pytest_cache
+
+# Exercises: a learner works in workspace/ (git-ignored, never overwritten) and grades it there.
+WORKSPACE := workspace
+HANDOUT   := dist/minicrl-handout
+
+workspace:
+	@if [ -d $(WORKSPACE) ]; then echo "$(WORKSPACE)/ exists: your work is kept (delete it to start over)"; \
+	else cp -r exercises $(WORKSPACE) && echo "copied exercises/ to $(WORKSPACE)/: edit the files there, then: make grade"; fi
+
+grade: $(STAMP)
+	@test -d $(WORKSPACE) || { echo "no $(WORKSPACE)/ yet: run 'make workspace' first"; exit 1; }
+	$(RUN) $(PY) -m pytest tests/grading -q --impl $(WORKSPACE) --results-json $(WORKSPACE)/results.json
+
+# A student copy: everything but the answers (solutions/, the grader's correct and mutated fixtures).
+handout:
+	rm -rf $(HANDOUT) && mkdir -p $(HANDOUT)
+	git ls-files -co --exclude-standard | grep -vE '^(solutions/|tests/grading/(fixtures/|mutants\.py|test_grader\.py|false_fail_rate\.py))' \
+		| tar -cf - -T - | tar -xf - -C $(HANDOUT)
+	@echo "student copy in $(HANDOUT)/ (no solutions/): cd $(HANDOUT) && make workspace && make grade"

@@ -60,8 +60,10 @@ def pytest_configure(config):
     if spec:
         CHILD = json.loads(pathlib.Path(spec).read_text())
         CHILD["file"] = open(CHILD["results"], "a", buffering=1)
+    elif not is_grading_run(config) or (impl_value(config) == "solutions" and not (gradelib.ROOT / "solutions").is_dir()):
+        config._grading_impl = None     # not grading, or a student copy (make handout): make grade
     else:
-        config._grading_impl = gradelib.resolve_impl(impl_value(config)) if is_grading_run(config) else None
+        config._grading_impl = gradelib.resolve_impl(impl_value(config))
 
 
 def is_grading_run(config):
@@ -193,6 +195,9 @@ def pytest_collection_modifyitems(config, items):
         for item in items:     # the child's watchdog times these out, not pytest-timeout
             if exercise_of(item):
                 item.add_marker(pytest.mark.timeout(0))
+                if config._grading_impl is None:
+                    item.add_marker(pytest.mark.skip(reason="no solutions/ in a student copy: grade your "
+                                                            "work with `make grade`"))
         return
     keep = []
     for item in items:

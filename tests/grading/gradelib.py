@@ -8,6 +8,7 @@ dies, records the test that was running, and starts a fresh child for the tests 
 """
 from __future__ import annotations
 
+import functools
 import importlib.util
 import json
 import math
@@ -214,6 +215,13 @@ def expect_distribution(name, counts, probs, inputs="", labels=None):
         rows = ", ".join(f"{l}: {int(c)} vs {e:.0f}" for l, c, e in list(zip(labels, counts, expected))[:10])
         fail(f"{name}{inputs}: the frequencies do not follow the expected distribution "
              f"(chi-square p = {p:.2g}). counts vs expected: {rows}")
+
+
+@functools.lru_cache(maxsize=None)
+def vmapped(fn, in_axes, static_argnums):
+    """jit(vmap(fn)), built once per function: many draws in one call, compiled once."""
+    import jax
+    return jax.jit(jax.vmap(fn, in_axes=in_axes), static_argnums=static_argnums)
 
 
 # ----------------------------------------------------------------------------------------

@@ -48,7 +48,7 @@ LAYOUTS = {
 
 def draws(fn, episode_id, gamma, n, seed):
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    return np.asarray(jax.jit(jax.vmap(fn, in_axes=(0, None, None)), static_argnums=2)(keys, episode_id, gamma))
+    return np.asarray(gradelib.vmapped(fn, (0, None, None), 2)(keys, episode_id, gamma))
 
 
 # ----------------------------------------------------------------------------------------
@@ -152,8 +152,7 @@ BUFFERS = {"a full buffer (12 of 12 rows)": (12, 5, 12), "a partly filled buffer
 
 def batches(fn, buffer, future, batch_size, n, seed):
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
-    run = jax.jit(jax.vmap(fn, in_axes=(0, None, None, None)), static_argnums=3)
-    return run(keys, buffer, future, batch_size)
+    return gradelib.vmapped(fn, (0, None, None, None), 3)(keys, buffer, future, batch_size)
 
 
 @pytest.mark.grades("sample_batch", points=1)

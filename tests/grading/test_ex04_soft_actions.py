@@ -50,7 +50,7 @@ def ks(name, got, want, inputs):
 def gumbel_draws(fn, logits_row, tau, n_keys, seed, rows=64):
     keys = jax.random.split(jax.random.PRNGKey(seed), n_keys)
     logits = jnp.tile(logits_row, (rows, 1))
-    hard, soft = jax.jit(jax.vmap(fn, in_axes=(0, None, None)))(keys, logits, tau)
+    hard, soft = gradelib.vmapped(fn, (0, None, None), ())(keys, logits, tau)
     n = logits_row.shape[-1]
     return np.asarray(hard).reshape(-1, n), np.asarray(soft).reshape(-1, n)
 
@@ -132,8 +132,7 @@ def head(fn, key, out, mask, mode="relaxed", tau=1.0, deterministic=False):
 def head_draws(fn, mode, tau, n_keys, seed, rows=64, mask=MASK):
     keys = jax.random.split(jax.random.PRNGKey(seed), n_keys)
     out, masks = jnp.tile(LOGITS, (rows, 1)), jnp.tile(mask, (rows, 1))
-    res = jax.jit(jax.vmap(fn, in_axes=(0, None, None, None, None)), static_argnums=(3, 4))(
-        keys, out, masks, config(mode, tau), False)
+    res = gradelib.vmapped(fn, (0, None, None, None, None), (3, 4))(keys, out, masks, config(mode, tau), False)
     return np.asarray(res.action).ravel(), np.asarray(res.critic_action).reshape(-1, 5)
 
 

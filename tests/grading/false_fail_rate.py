@@ -1,0 +1,108 @@
+"""How often does the grader fail a correct answer? Run on the solutions (not part of make test):
+
+    PYTHONPATH=. JAX_PLATFORMS=cpu .venv/bin/python tests/grading/false_fail_rate.py --seeds 200
+    PYTHONPATH=. JAX_PLATFORMS=cpu .venv/bin/python tests/grading/false_fail_rate.py --learning
+
+The first runs every distribution check of the grader (the chi-square and KS tests) with 200
+other seeds and prints how many fail. The second trains every plug-in learning check on 5
+seeds and prints each final success beside the grader's threshold.
+"""
+import argparse
+import importlib.util
+import pathlib
+import sys
+import time
+
+HERE = pathlib.Path(__file__).parent
+sys.path.insert(0, str(HERE))
+import gradelib  # noqa: E402
+
+
+def module(path):
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    m = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(m)
+    return m
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--impl", default="solutions")
+    parser.add_argument("--seeds", type=int, default=200)
+    parser.add_argument("--learning", action="store_true")
+    args = parser.parse_args()
+    impl = gradelib.resolve_impl(args.impl)
+    ex02, ex04 = module(HERE / "test_ex02_relabeling.py"), module(HERE / "test_ex04_soft_actions.py")
+    sol02 = gradelib.load_learner(impl / "ex02_relabeling.py", "ex02_relabeling")
+    sol04 = gradelib.load_learner(impl / "ex04_soft_actions.py", "ex04_soft_actions")
+    if args.learning:
+        return learning(impl)
+    checks = [(f"sample_future_indices, gamma {g}", lambda s, g=g: ex02.check_truncated_geometric(
+                  sol02.sample_future_indices, g, s)) for g in (0.3, 0.5, 0.9, 0.99)]
+    checks += [(f"sample_batch, {w}", lambda s, w=w: ex02.check_uniform_batch(sol02.sample_batch, w, s))
+               for w in ex02.BUFFERS]
+    checks += [(f"gumbel_softmax, tau {t}", lambda s, t=t: ex04.check_gumbel_distribution(sol04.gumbel_softmax, t, s))
+               for t in (0.5, 1.0, 3.0)]
+    # discrete_head is graded with the oracle's gumbel_softmax (gradelib's rule)
+    sol04.gumbel_softmax = gradelib.oracle().gumbel_softmax
+    checks += [(f"discrete_head, tau {t}", lambda s, t=t: ex04.check_head_distribution(sol04.discrete_head, t, s))
+               for t in (0.5, 2.0)]
+    print(f"distribution checks of the grader on {impl}, seeds 1..{args.seeds} (alpha {gradelib.ALPHA} per test statistic)")
+    for name, check in checks:
+        start, failures = time.perf_counter(), 0
+        for seed in range(1, args.seeds + 1):
+            try:
+                check(seed * 7919)
+            except gradelib.GradingFailure:
+                failures += 1
+        print(f"false fails: {failures}/{args.seeds}  {name}  ({time.perf_counter() - start:.0f} s)", flush=True)
+
+
+def learning(impl):
+    """Every plug-in learning check, solution plugged in, seeds 0..4."""
+    import numpy as np
+    from minicrl import icrl
+    ex01 = gradelib.load_learner(impl / "ex01_infonce.py", "ex01_infonce")
+    ex02 = gradelib.load_learner(impl / "ex02_relabeling.py", "ex02_relabeling")
+    ex03 = gradelib.load_learner(impl / "ex03_goal_maps.py", "ex03_goal_maps")
+    ex04 = gradelib.load_learner(impl / "ex04_soft_actions.py", "ex04_soft_actions")
+    room = gradelib.room_env()
+    runs = {
+        "energy": lambda s: swap("energy", ex01.energy, s),
+        "infonce_loss": lambda s: gradelib.train_and_evaluate(room, s, loss_fn=ex01.infonce_loss)[0],
+        "sample_future_indices": lambda s: gradelib.train_and_evaluate(room, s, relabel=ex02.sample_future_indices)[0],
+        "sample_batch": lambda s: gradelib.train_and_evaluate(room, s, sample_batch=ex02.sample_batch)[0],
+        "gumbel_softmax": lambda s: swap("gumbel_softmax", ex04.gumbel_softmax, s),
+        "discrete_head": lambda s: gradelib.train_and_evaluate(room, s, head=ex04.discrete_head)[0],
+        "actor_loss": lambda s: gradelib.train_and_evaluate(room, s, actor_loss=ex04.actor_loss)[0],
+        "make_rendezvous_goal": lambda s: hall(ex03.make_rendezvous_goal, s),
+        "untrained (room, 0 epochs of learning)": lambda s: untrained(room, s),
+        "env's own 1-bit goal (hall)": lambda s: hall(None, s),
+    }
+
+    def swap(name, fn, seed):
+        with gradelib.Patched([(icrl, name, fn)]):
+            return gradelib.train_and_evaluate(room, seed)[0]
+
+    def hall(make, seed):
+        env = gradelib.hall_env()
+        pieces = {} if make is None else dict(zip(("m_g", "g_star"), make(env)))
+        _, metrics = gradelib.train_and_evaluate(env, seed, config=gradelib.hall_config(), **pieces)
+        return float(np.mean(metrics["train_success"][-3:]))
+
+    def untrained(env, seed):
+        import jax
+        params = icrl.init_params(jax.random.PRNGKey(seed), env.obs_dim, env.action_spec, env.goal_dim,
+                                  gradelib.tiny_config())
+        return icrl.evaluate(params, env, jax.random.PRNGKey(seed + 1), gradelib.tiny_config(), num_envs=128)
+
+    for name, run in runs.items():
+        start = time.perf_counter()
+        values = [run(seed) for seed in range(5)]
+        threshold = gradelib.THRESHOLD["hall" if "goal" in name else "room"]
+        print(f"{name}: success {', '.join(f'{v:.2f}' for v in values)} (min {min(values):.2f}, "
+              f"threshold {threshold}) {time.perf_counter() - start:.0f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
