@@ -23,8 +23,11 @@ class ActionSpec(NamedTuple):
 
 def make_env(name: str, **kwargs):
     """An environment by name, e.g. make_env("grid:maze"); kwargs go to its constructor."""
-    from minicrl.envs import grid
+    from functools import partial
+
+    from minicrl.envs import grid, smax
     known = {"grid:maze": grid.maze, "grid:switches": grid.switches}
+    known.update({f"smax:{scenario}": partial(smax.make, scenario) for scenario in smax.SCENARIOS})
     if name not in known:
         raise ValueError(f"unknown environment {name!r}; known environments: {', '.join(sorted(known))}")
     return known[name](**kwargs)
