@@ -196,7 +196,7 @@ class SmaxEnv:
     def g_star(self):
         if self.goal == "health":
             return np.zeros(1, np.float32)
-        obs = np.array(self.reset(jax.random.PRNGKey(0))[0])            # (N, obs_dim)
+        obs = np.array(jax.jit(self.reset)(jax.random.PRNGKey(0))[0])   # (N, obs_dim)
         first = UNIT_FEATURES * (self.num_agents - 1)
         obs[:, first: first + UNIT_FEATURES * self.num_enemies: UNIT_FEATURES] = 0.0
         obs[:, -self.num_enemies:] = 1.0
