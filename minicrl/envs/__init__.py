@@ -23,8 +23,9 @@ class ActionSpec(NamedTuple):
 
 def make_env(name: str, **kwargs):
     """An environment by name, e.g. make_env("grid:maze"); kwargs go to its constructor."""
-    from minicrl.envs import grid
-    known = {"grid:maze": grid.maze, "grid:switches": grid.switches}
+    from minicrl.envs import grid, tag
+    known = {"grid:maze": grid.maze, "grid:switches": grid.switches,
+             "tag:3": tag.tag3, "tag:6": tag.tag6, "tag:tiny": tag.tiny}
     if name not in known:
         raise ValueError(f"unknown environment {name!r}; known environments: {', '.join(sorted(known))}")
     return known[name](**kwargs)
