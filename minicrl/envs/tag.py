@@ -139,11 +139,13 @@ class TagEnv:
         return dist.min(keepdims=True)
 
     def world_state(self, state: TagState):
-        """Everything, for a centralised critic (MAPPO): every body's arena position and
-        velocity and the time left. state -> (E, 4 M + 1)."""
-        E = state.pos.shape[0]
+        """MAPPO's critic input (E, N, 4 M + 1 + N): every body's arena position and velocity
+        and the fraction of the episode left (the global state), then the agent's one-hot."""
+        E, n = state.pos.shape[0], self.num_predators
         left = 1.0 - state.t[:, None] / self.episode_limit
-        return np.concatenate([state.pos.reshape(E, -1), state.vel.reshape(E, -1), left], -1).astype(np.float32)
+        world = np.concatenate([state.pos.reshape(E, -1), state.vel.reshape(E, -1), left], -1)
+        world = np.broadcast_to(world[:, None], (E, n, world.shape[-1]))
+        return np.concatenate([world, np.broadcast_to(np.eye(n), (E, n, n))], -1).astype(np.float32)
 
     def batched(self, num_envs, one_space=True):
         """`num_envs` arenas behind icrl.BatchedEnv; one_space=False gives each arena its own
@@ -165,19 +167,27 @@ class TagState(NamedTuple):
 # ----------------------------------------------------------------------------------------
 # Pure numpy pieces, batched over arenas E (the gym-style benchmark env reuses them with E = 1)
 # ----------------------------------------------------------------------------------------
-def sample_layout(rng, env: TagEnv, num_envs, tries=100):
-    """Random non-overlapping positions of every body. -> (E, M, 2) arena coordinates."""
+def sample_layout(rng, env: TagEnv, num_envs, tries=200):
+    """Random positions of every body, 0.05 apart at least. -> (E, M, 2) arena coordinates.
+
+    Bodies are placed one at a time, the largest (obstacles) first; a body that lands on an
+    earlier one is drawn again, in the arenas where it did.
+    """
     radii = env.radii
     half = env.arena - radii - 0.05                                   # (M,) keep off the walls
-    pos = rng.uniform(-1, 1, (num_envs, env.num_entities, 2)) * half[:, None]
-    for _ in range(tries):
-        gap = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) - radii[:, None] - radii[None]
-        clash = ((gap < 0.05) & ~np.eye(len(radii), dtype=bool)).any(1)  # (E, M) both bodies move
-        if not clash.any():
-            return pos
-        new = rng.uniform(-1, 1, pos.shape) * half[:, None]
-        pos = np.where(clash[..., None], new, pos)
-    raise RuntimeError("could not place the bodies without overlap: the arena is too crowded")
+    pos, placed = np.zeros((num_envs, env.num_entities, 2)), []
+    for m in np.argsort(-radii, kind="stable"):
+        redo = np.ones(num_envs, bool)
+        for _ in range(tries):
+            pos[redo, m] = rng.uniform(-half[m], half[m], (redo.sum(), 2))
+            gap = np.linalg.norm(pos[:, placed] - pos[:, m, None], axis=-1) - radii[placed] - radii[m]
+            redo = (gap < 0.05).any(-1)                                # (E,)
+            if not redo.any():
+                break
+        else:
+            raise RuntimeError("could not place the bodies without overlap: the arena is too crowded")
+        placed.append(m)
+    return pos
 
 
 def flee_heading(rng, env: TagEnv, pos):
@@ -395,18 +405,53 @@ class TagWorld:
         return np.ones((self.num_envs, self.env.num_predators, 0), bool)   # continuous: no mask
 
 
-def greedy_actions(rng, env: TagEnv, obs):
-    """The scripted chaser, a baseline: run at the prey when it is seen, else keep going the
-    way you move (a fresh random heading when slow, e.g. after bumping into a wall).
-    obs: (E, N, obs_dim) -> actions (E, N, 2)."""
-    obs = np.asarray(obs)
+# ----------------------------------------------------------------------------------------
+# Policies and their evaluation. A policy maps (key, obs (E, N, obs_dim)) -> actions (E, N, 2).
+# ----------------------------------------------------------------------------------------
+def greedy_policy(env: TagEnv):
+    """The scripted chaser, a baseline: run at the prey when you see it, else keep going the
+    way you move (a fresh random heading when slow, e.g. after bumping into a wall)."""
     p = env.prey_slot
-    rel, seen = obs[..., p: p + 2], obs[..., p + 4: p + 5] > 0.5
-    vel = obs[..., 2:4]
-    speed = np.linalg.norm(vel, axis=-1, keepdims=True)
-    wander = np.where(speed > 0.3 * env.predator_speed, vel, rng.standard_normal(vel.shape))
-    way = np.where(seen, rel, wander)
-    return way / np.maximum(np.linalg.norm(way, axis=-1, keepdims=True), 1e-9)
+
+    def policy(key, obs):
+        obs = np.asarray(obs)
+        rel, seen, vel = obs[..., p: p + 2], obs[..., p + 4: p + 5] > 0.5, obs[..., 2:4]
+        moving = np.linalg.norm(vel, axis=-1, keepdims=True) > 0.3 * env.predator_speed
+        way = np.where(seen, rel, np.where(moving, vel, numpy_rng(key).standard_normal(vel.shape)))
+        return way / np.maximum(np.linalg.norm(way, axis=-1, keepdims=True), 1e-9)
+    return policy
+
+
+def random_policy(env: TagEnv):
+    """Uniform actions in [-1, 1]^2."""
+    return lambda key, obs: numpy_rng(key).uniform(-1, 1, (*np.shape(obs)[:2], 2))
+
+
+def icrl_policy(params, env: TagEnv, config):
+    """ICRL's deterministic actor commanded g* = 0 (the mean action, as in icrl.evaluate)."""
+    from minicrl import icrl
+    pieces = icrl.make_pieces(env, config)
+
+    def policy(key, obs):
+        mask = jnp.zeros((*np.shape(obs)[:2], 0), bool)
+        return np.asarray(icrl.act_on_goal(params, key, jnp.asarray(obs), mask, pieces.g_star,
+                                           config, pieces.head, True).action)
+    return policy
+
+
+def evaluate_policy(env: TagEnv, policy, key, num_envs=256):
+    """One episode in each of `num_envs` arenas. -> dict: "tags" (E,) per episode,
+    "tags_per_episode", "episodes_with_tag" (fraction), "return" (mean MPE team return)."""
+    envs = env.batched(num_envs)
+    k_reset, key = jax.random.split(key)
+    obs, state = envs.reset(k_reset)
+    tags = np.zeros(num_envs)
+    for k in jax.random.split(key, env.episode_limit):
+        k_act, k_env = jax.random.split(k)
+        obs, state, _, info = envs.step(k_env, state, policy(k_act, obs))
+        tags += info["tags"]
+    return {"tags": tags, "tags_per_episode": tags.mean(), "episodes_with_tag": (tags > 0).mean(),
+            "return": 10.0 * env.num_predators * tags.mean()}
 
 
 # ----------------------------------------------------------------------------------------
