@@ -146,13 +146,19 @@ def test_bad_actions_get_a_clear_error():
         make_env("tag:9")
 
 
+# Small and fast: more updates per env step than the default, and a higher learning rate, so
+# that alpha (which Adam moves by about lr per update) falls from 1 within a few hundred epochs.
+TINY_CONFIG = dict(num_envs=32, unroll_length=4, updates_per_epoch=16, batch_size=128, hidden=(64, 64),
+                   min_replay=25, num_epochs=200, lr=3e-3, eval_every=200, eval_envs=32, verbose=False)
+
+
 @pytest.mark.learning
 def test_icrl_learns_to_tag_without_reward():
     """tag:tiny, 2 seeds: the deterministic ICRL policy tags >= 10x as often as random play."""
     env = make_env("tag:tiny")
     random_tags = tag.evaluate_policy(env, tag.random_policy(env), jax.random.PRNGKey(7), 256)["tags_per_episode"]
     for seed in (0, 1):
-        config = icrl.Config(env="tag:tiny", seed=seed, **tag.TINY_CONFIG)
+        config = icrl.Config(env="tag:tiny", seed=seed, **TINY_CONFIG)
         params, _ = icrl.make_train(config, env)(jax.random.PRNGKey(seed))
         learned = tag.evaluate_policy(env, tag.icrl_policy(params, env, config), jax.random.PRNGKey(7), 256)
         print(f"seed {seed}: ICRL {learned['tags_per_episode']:.2f} tags per episode, random {random_tags:.3f}")

@@ -503,7 +503,7 @@ def tag6(**kwargs):
 
 
 def tiny(**kwargs):
-    """For tests: 3 predators in a smaller arena (half side 0.6), one obstacle, a prey no
-    faster than the predators, 25-step episodes; learning shows within a minute."""
-    return TagEnv(**{"num_predators": 3, "num_obstacles": 1, "arena": 0.6, "prey_speed": 1.0,
+    """For tests: 3 predators in a smaller arena (half side 0.8), one obstacle, a prey slower
+    than the predators (0.7), 25-step episodes; learning shows within a minute."""
+    return TagEnv(**{"num_predators": 3, "num_obstacles": 1, "arena": 0.8, "prey_speed": 0.7,
                      "prey_accel": 3.0, "episode_limit": 25, **kwargs})
