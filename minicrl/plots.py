@@ -82,3 +82,41 @@ def animate_grid(env, positions, episode, path=None, fps=4):
         anim.save(path, writer=animation.PillowWriter(fps=fps))
     plt.close(fig)
     return anim
+
+
+def tag_states(env, policy, key, steps=None):
+    """Snapshots (tag.TagState, a batch of one arena) along `steps` env steps of `policy`
+    (default: one episode). policy: (key, obs (1, N, obs_dim)) -> actions (1, N, 2), e.g.
+    tag.greedy_policy(env) or tag.icrl_policy(params, env, config)."""
+    import jax
+    envs = env.batched(1)
+    k_reset, key = jax.random.split(key)
+    obs, state = envs.reset(k_reset)
+    states = [state]
+    for k in jax.random.split(key, steps or env.episode_limit):
+        k_act, k_env = jax.random.split(k)
+        obs, state, _, _ = envs.step(k_env, state, policy(k_act, obs))
+        states.append(state)
+    return states
+
+
+def animate_tag(env, states, path=None, fps=10, max_frames=100, size=200):
+    """An animation of Tag frames rendered by env.render (predators red, prey green). At most
+    `max_frames` frames, evenly spaced; `path` saves a GIF. In a notebook show it inline with
+    IPython.display.HTML(animate_tag(...).to_jshtml())."""
+    every = max(1, math.ceil(len(states) / max_frames))
+    shown = states[::every]
+    fig, ax = plt.subplots(figsize=(3.4, 3.4))
+    image = ax.imshow(env.render(shown[0], size=size))
+    ax.set_xticks([]), ax.set_yticks([])
+
+    def frame(i):
+        image.set_data(env.render(shown[i], size=size))
+        ax.set_title(f"step {int(shown[i].t[0])}, tags this episode {int(shown[i].episode_tags[0])}", fontsize=9)
+        return (image,)
+
+    anim = animation.FuncAnimation(fig, frame, frames=len(shown), interval=1000 * every // fps, blit=False)
+    if path is not None:
+        anim.save(path, writer=animation.PillowWriter(fps=max(1, fps // every)))
+    plt.close(fig)
+    return anim

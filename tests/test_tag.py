@@ -130,6 +130,8 @@ def test_interface_shapes(name, predators):
             assert info[key].shape == (E,), key
         assert done.all() == (t == env.episode_limit - 1)
     assert (state.t == 0).all(), "every arena was reset after its fixed-length episode"
+    image = env.render(state, index=E - 1, size=64)
+    assert image.shape == (64, 64, 3) and image.dtype == np.uint8
 
 
 def test_bad_actions_get_a_clear_error():

@@ -147,6 +147,18 @@ class TagEnv:
         world = np.broadcast_to(world[:, None], (E, n, world.shape[-1]))
         return np.concatenate([world, np.broadcast_to(np.eye(n), (E, n, n))], -1).astype(np.float32)
 
+    def render(self, state: TagState, index=0, size=240):
+        """Arena `index` of a batch as an RGB image (size, size, 3) uint8: predators red, the
+        prey green, obstacles grey, walls black. The pixel grid is cached."""
+        xy = pixel_grid(size, self.arena)                                    # (size, size, 2)
+        img = np.empty((size, size, 3), np.uint8)
+        img[:] = COLOURS["wall"]
+        img[(np.abs(xy) <= self.arena).all(-1)] = COLOURS["floor"]
+        kinds = ["predator"] * self.num_predators + ["prey"] + ["obstacle"] * self.num_obstacles
+        for p, r, kind in zip(state.pos[index], self.radii, kinds):
+            img[((xy - p) ** 2).sum(-1) <= r**2] = COLOURS[kind]
+        return img
+
     def batched(self, num_envs, one_space=True):
         """`num_envs` arenas behind icrl.BatchedEnv; one_space=False gives each arena its own
         Space (for the benchmark; the same numpy code otherwise)."""
@@ -458,7 +470,7 @@ def evaluate_policy(env: TagEnv, policy, key, num_envs=256):
 # Pictures: render(state) -> RGB array, with the pixel grid cached
 # ----------------------------------------------------------------------------------------
 COLOURS = {"predator": (214, 39, 40), "prey": (44, 160, 44), "obstacle": (110, 110, 110),
-           "floor": (245, 245, 240), "wall": (40, 40, 40), "view": (235, 225, 225)}
+           "floor": (245, 245, 240), "wall": (40, 40, 40)}
 
 
 @lru_cache(maxsize=8)
@@ -468,24 +480,6 @@ def pixel_grid(size, arena):
     axis = np.linspace(-arena - border, arena + border, size)
     x, y = np.meshgrid(axis, axis[::-1])
     return np.stack([x, y], -1)
-
-
-def render(env: TagEnv, state: TagState, index=0, size=240):
-    """Arena `index` of the batch as an RGB image (size, size, 3) uint8: predators red (a
-    faint disc of their view radius), the prey green, obstacles grey, walls black."""
-    xy = pixel_grid(size, env.arena)
-    img = np.empty((size, size, 3), np.uint8)
-    img[:] = COLOURS["wall"]
-    inside = (np.abs(xy) <= env.arena).all(-1)
-    img[inside] = COLOURS["floor"]
-    pos = state.pos[index]
-    n = env.num_predators
-    dist = np.linalg.norm(xy[:, :, None] - pos[None, None], axis=-1)       # (size, size, M)
-    img[inside & (dist[..., :n] <= env.view_radius).any(-1)] = COLOURS["view"]
-    kinds = ["predator"] * n + ["prey"] + ["obstacle"] * env.num_obstacles
-    for m in np.argsort([k == "obstacle" for k in kinds])[::-1]:            # obstacles first
-        img[dist[..., m] <= env.radii[m]] = COLOURS[kinds[m]]
-    return img
 
 
 # ----------------------------------------------------------------------------------------
