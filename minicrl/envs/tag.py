@@ -74,14 +74,14 @@ class TagEnv:
     """
     num_predators: int = 3
     num_obstacles: int = 2
-    arena: float = 1.0
-    view_radius: float = 1.5
+    arena: float = 1.0            # half side: the arena is [-arena, arena]^2
+    view_radius: float = 1.5      # centre to centre
     predator_radius: float = 0.075
     prey_radius: float = 0.05
     obstacle_radius: float = 0.2
-    predator_speed: float = 1.0
+    predator_speed: float = 1.0   # top speed, units/s
     prey_speed: float = 1.3
-    predator_accel: float = 3.0
+    predator_accel: float = 3.0   # the controller's force cap over the mass (1), units/s^2
     prey_accel: float = 4.0
     gain: float = 10.0            # 1/s, how hard the controller pulls towards the target velocity
     dt: float = 0.1               # seconds per env step
@@ -97,8 +97,7 @@ class TagEnv:
     def __post_init__(self):
         if self.num_predators < 1 or self.num_obstacles < 0 or self.substeps < 1 or self.episode_limit < 1:
             raise ValueError("num_predators, substeps and episode_limit must be positive, num_obstacles >= 0")
-        free = 2 * (self.arena - self.obstacle_radius)
-        if free <= 0 or min(self.view_radius, self.dt, self.arena) <= 0:
+        if self.arena <= self.obstacle_radius or min(self.view_radius, self.dt) <= 0:
             raise ValueError("arena, view_radius and dt must be positive and the arena larger than an obstacle")
 
     # ---- static facts ----------------------------------------------------------------
@@ -396,11 +395,8 @@ class TagWorld:
         actions = check_actions(env, actions, self.num_envs)
         target = target_velocities(env, actions, flee_heading(rng, env, state.pos))
         self.contact[:] = False
-        vel = state.vel
-        for sub in range(env.substeps):
-            if sub:
-                vel = self.read()[1]
-            self.write(FIELDS.FORCE, drive_forces(env, vel, target))
+        for _ in range(env.substeps):         # pymunk clears forces after every physics step
+            self.write(FIELDS.FORCE, drive_forces(env, self.read()[1], target))
             for space in self.spaces:
                 space.step(env.dt / env.substeps)
         tags = self.contact.sum(-1)                                          # (E,)
