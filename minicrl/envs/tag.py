@@ -41,9 +41,11 @@ reward), "success" (at the step that ends an episode with at least one tag), and
 "mpe_return" (the MPE reward summed over predators: +10 per contact to each predator, so
 10 * N * tags: the team total).
 
-Episodes last exactly `episode_limit` = 50 steps (5 s). MPE's 26 steps (2.6 s) let a
-predator cross the arena about once, too short to corner a prey that is 30% faster;
-SPEC's prototype used 50 steps and the greedy chaser then tags ~1.5 times per episode.
+Episodes last exactly `episode_limit` = 50 steps (5 s), as SPEC's prototype. MPE's 26
+steps (2.6 s) let a predator cross the arena about once, too short to corner a prey that
+is 30% faster. Measured on tag:3 (256 episodes): random play 0.04 tags per episode (1% of
+episodes with a tag), the greedy chaser ~10 (67%); a chaser that corners the prey holds
+the contact for many steps, so report the fraction of episodes with a tag beside tags.
 """
 from __future__ import annotations
 
