@@ -185,7 +185,15 @@ def train_ippo(env, name, seed, budget):
 
 LEARNERS = {"icrl": train_icrl, "ippo": train_ippo}
 SCRIPTED = {"random": tag.random_policy, "greedy": tag.greedy_policy}
-CURVES = ("env_steps", "wall_time", "eval_success", "train_success")
+CURVES = ("epoch", "env_steps", "wall_time", "eval_success", "train_success")
+
+
+def evaluation_rows(metrics):
+    """The curve at the epochs with an evaluation (eval_success is nan elsewhere); {} for scripted policies."""
+    if "eval_success" not in metrics:
+        return {}
+    keep = np.isfinite(np.asarray(metrics["eval_success"], float))
+    return {k: np.asarray(metrics[k])[keep].tolist() for k in CURVES if k in metrics}
 
 
 def learning(budget, seeds, episodes, policies):
@@ -204,7 +212,7 @@ def learning(budget, seeds, episodes, policies):
                     policy, metrics = LEARNERS[policy_name](env, name, seed, budget)
                 score = tag.evaluate_policy(env, policy, jax.random.PRNGKey(1000 + seed), episodes)
                 runs.append({"seed": seed, **{k: float(score[k]) for k in ("tags_per_episode", "episodes_with_tag", "return")},
-                             "curve": {k: metrics[k] for k in CURVES if k in metrics}})
+                             "curve": evaluation_rows(metrics)})
             out[policy_name] = runs
             for k in ("tags_per_episode", "episodes_with_tag", "return"):
                 print(f"{v}_{policy_name}_{k}: {np.median([r[k] for r in runs]):.3f}", flush=True)
