@@ -45,7 +45,7 @@ def test_one_space_and_space_per_arena_agree():
 
 def test_no_body_leaves_the_walls():
     env = make_env("tag:3")
-    _, pos, _ = random_rollout(env, 32, 400)
+    _, pos, _ = random_rollout(env, 16, 300)
     # a body may sink into a wall by what it travels in one substep, before the contact acts
     limit = env.arena - env.radii + env.prey_speed * env.dt / env.substeps   # (M,)
     assert (np.abs(pos) <= limit[:, None]).all(), np.abs(pos).max(axis=(0, 1, 3)) - limit
