@@ -82,3 +82,58 @@ def animate_grid(env, positions, episode, path=None, fps=4):
         anim.save(path, writer=animation.PillowWriter(fps=fps))
     plt.close(fig)
     return anim
+
+
+# ---- SMAX-lite battles ----------------------------------------------------------------------
+def battle_states(env, key, params=None, config=icrl.Config(), pieces=None):
+    """The env states of one SMAX-lite episode from reset, up to its last step: the
+    deterministic actor commanded g* where params are given, else random valid actions.
+    Returns a SmaxState whose leaves are numpy arrays (L, ...)."""
+    import jax
+
+    if params is not None:
+        pieces = pieces or icrl.make_pieces(env, config)
+
+    def act(key, obs, state):
+        mask = env.action_mask(state)
+        if params is None:
+            return jax.random.categorical(key, jnp.where(mask, 0.0, -jnp.inf))
+        return icrl.act_on_goal(params, key, obs[None], mask[None], pieces.g_star, config,
+                                pieces.head, True).action[0]
+
+    def body(carry, key):
+        obs, state = carry
+        k_act, k_env = jax.random.split(key)
+        obs, next_state, done, _ = env.step(k_env, state, act(k_act, obs, state))
+        return (obs, next_state), (state, done)
+
+    @jax.jit
+    def run(key):
+        k_reset, k_run = jax.random.split(key)
+        return jax.lax.scan(body, env.reset(k_reset), jax.random.split(k_run, env.episode_limit))[1]
+
+    states, done = jax.tree.map(np.asarray, run(key))
+    length = int(np.argmax(done)) + 1 if done.any() else len(done)
+    return jax.tree.map(lambda x: x[:length], states)
+
+
+def animate_battle(env, states, path=None, fps=4, max_frames=120):
+    """A battle as an animation, one frame per env step (at most max_frames), drawn by
+    env.render. states: what battle_states returns. In a notebook, show it inline with
+    IPython.display.HTML(anim.to_jshtml()); path="battle.gif" also saves it."""
+    frames = min(len(states.t), max_frames)
+    fig, ax = plt.subplots(figsize=(4, 4))
+    N = env.num_agents
+
+    def frame(i):
+        state = type(states)(*(x[i] for x in states))
+        alive = state.health > 0
+        env.render(state, ax, title=f"step {int(state.t)}: {alive[:N].sum()} allies, "
+                                    f"{alive[N:].sum()} enemies alive")
+        return ()
+
+    anim = animation.FuncAnimation(fig, frame, frames=frames, interval=1000 // fps, blit=False)
+    if path is not None:
+        anim.save(path, writer=animation.PillowWriter(fps=fps))
+    plt.close(fig)
+    return anim

@@ -283,6 +283,17 @@ def test_ablation_flags():
     np.testing.assert_array_equal(jitted(env).m_g(obs), obs.reshape(-1))
 
 
+def test_render_and_animation():
+    from minicrl import plots
+    env = make_env("smax:tiny")
+    states = plots.battle_states(env, jax.random.PRNGKey(0))        # random valid actions
+    assert 1 <= len(states.t) <= env.episode_limit and states.x.shape[1:] == (2,)
+    ax = env.render(type(states)(*(x[-1] for x in states)))
+    assert len(ax.patches) >= 1
+    html = plots.animate_battle(env, states, max_frames=3).to_jshtml()   # what a notebook shows
+    assert html.count("data:image") == min(3, len(states.t)), "the animation must cap its frames"
+
+
 # ---- learning ----------------------------------------------------------------------------
 def random_win_rate(env, num_envs=256):
     """Win rate of uniformly random valid actions over the first episode of each env."""

@@ -408,6 +408,8 @@ class SmaxEnv:
                 k = attack[u] - NUM_MOVES
                 target = N + k if u < N else N - 1 - k
                 ax.plot(*zip(pos[u], pos[target]), color=color, lw=0.8, alpha=0.7)
+        ax.text(0.5, MAP_SIZE - 0.5, "allies", color="tab:blue", fontsize=7, va="top")
+        ax.text(MAP_SIZE - 0.5, MAP_SIZE - 0.5, "enemies", color="tab:red", fontsize=7, va="top", ha="right")
         ax.set(xlim=(0, MAP_SIZE), ylim=(0, MAP_SIZE), aspect="equal", xticks=[], yticks=[])
         ax.set_title(title if title is not None else f"step {int(state.t)}", fontsize=9)
         return ax
