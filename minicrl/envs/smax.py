@@ -59,6 +59,8 @@ Deliberate differences from jaxmarl 0.2.0, all small:
   - world_state scales positions by the map size and cooldowns by the unit's cooldown
     (JaxMARL passes raw map units and seconds), and appends the agent's one-hot id (as
     JaxMARL's MAPPO wrapper does);
+  - a new cooldown's random jitter is drawn once per unit and step, not once per tick (only
+    a zergling can fire twice within one step, and then both shots share the draw);
   - random numbers come from other draws of the same distributions (e.g. the heuristic
     enemy's choice of which visible unit to walk to), so runs are not bit-identical to
     JaxMARL's, only alike in distribution.
