@@ -53,6 +53,7 @@ class Config:
     target_entropy: float | None = None  # None: 0.5 ln|A| (discrete), -0.5 dim (continuous)
     critic_action: str = "relaxed"  # what the critic sees: "relaxed", "softmax" or "onehot"
     tau: float = 1.0                # Gumbel-softmax temperature
+    sample_rows: str = "all"        # "choice": only rows whose agent had > 1 valid action (SMAX)
     eval_envs: int = 64             # environments of one deterministic evaluation
     eval_every: int = 5             # epochs between evaluations
     max_seconds: float | None = None  # stop after this much wall time (lectures, benchmarks)
@@ -79,6 +80,8 @@ def check_config(config: Config) -> None:
         raise ValueError(f"min_replay ({config.min_replay}) exceeds max_replay ({config.max_replay})")
     if config.loss_kind not in LOSS_KINDS:
         raise ValueError(f"loss_kind must be one of {LOSS_KINDS}, got {config.loss_kind!r}")
+    if config.sample_rows not in ("all", "choice"):
+        raise ValueError(f"sample_rows must be 'all' or 'choice', got {config.sample_rows!r}")
     if config.critic_action not in CRITIC_ACTIONS:
         raise ValueError(f"critic_action must be one of {CRITIC_ACTIONS}, got {config.critic_action!r}")
 
@@ -405,13 +408,21 @@ def add_to_buffer(buffer: Buffer, chunk: Transition):
     return Buffer(data, jnp.minimum(buffer.size + U, max_size))
 
 
-def sample_batch(key, buffer: Buffer, future, batch_size):
-    """Uniform (t, column) pairs from the filled rows, each with its future goal at future[t, c]."""
+def sample_batch(key, buffer: Buffer, future, batch_size, rows="all"):
+    """Uniform (t, column) pairs from the filled rows, each with its future goal at future[t, c].
+
+    rows="choice" prefers rows whose agent had more than one valid action (a dead SMAX unit
+    can only stop, and would pull the entropy towards 0): of twice the candidates, those first.
+    """
     T, C = buffer.data.episode_id.shape
+    draws = batch_size if rows == "all" else 2 * batch_size
     k_t, k_c = jax.random.split(key)
-    t = jax.random.randint(k_t, (batch_size,), T - buffer.size, T)
-    c = jax.random.randint(k_c, (batch_size,), 0, C)
+    t = jax.random.randint(k_t, (draws,), T - buffer.size, T)
+    c = jax.random.randint(k_c, (draws,), 0, C)
     d = buffer.data
+    if rows == "choice":
+        first = jnp.argsort(d.mask[t, c].sum(-1) <= 1, stable=True)[:batch_size]
+        t, c = t[first], c[first]
     return Batch(d.obs[t, c], d.action[t, c], d.mask[t, c], d.goal[future[t, c], c])
 
 
@@ -425,7 +436,7 @@ def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces:
 
     def one_step(state, k):
         k_batch, k_update = jax.random.split(k)
-        batch = sample_batch(k_batch, buffer, future, config.batch_size)
+        batch = sample_batch(k_batch, buffer, future, config.batch_size, config.sample_rows)
         return update_step(state, batch, k_update, config, pieces)
 
     keys = jax.random.split(k_steps, config.updates_per_epoch)

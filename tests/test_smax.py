@@ -154,6 +154,28 @@ def test_win_ends_one_step_later_and_its_observation_reaches_the_buffer():
     assert int(future[0, 0]) == 1, "the first step's positive goal must be the win"
 
 
+def test_sampling_can_skip_rows_without_a_choice():
+    """Config(sample_rows="choice"): a dead ally's rows (only "stop" valid) stay out of a batch."""
+    T, C, n = 20, 6, 8
+    alive = np.arange(C) % 2 == 0                                  # odd columns: dead allies
+    mask = np.zeros((T, C, n), bool)
+    mask[:, :, 4] = True
+    mask[:, alive, :5] = True
+    example = icrl.Transition(jnp.zeros((C, 3)), jnp.zeros((C, n)), jnp.zeros((C, n), bool),
+                              jnp.zeros((C, 1)), jnp.zeros(C, jnp.int32))
+    chunk = example._replace(obs=jnp.broadcast_to(jnp.arange(C, dtype=jnp.float32)[None, :, None], (T, C, 3)),
+                             action=jnp.zeros((T, C, n)), mask=jnp.asarray(mask), goal=jnp.zeros((T, C, 1)),
+                             episode_id=jnp.zeros((T, C), jnp.int32))
+    buffer = icrl.add_to_buffer(icrl.init_buffer(T, example), chunk)
+    future = jnp.zeros((T, C), jnp.int32)
+    key = jax.random.PRNGKey(0)
+    with_choice = lambda batch: (np.asarray(batch.mask).sum(-1) > 1).mean()
+    assert with_choice(icrl.sample_batch(key, buffer, future, 256, rows="choice")) > 0.9
+    assert with_choice(icrl.sample_batch(key, buffer, future, 256)) < 0.6      # uniform: half
+    with pytest.raises(ValueError, match="sample_rows"):
+        icrl.check_config(icrl.Config(sample_rows="alive"))
+
+
 def test_every_living_ally_reaches_g_star_at_a_win_and_not_before():
     env = make_env("smax:3m")
     state = battle(env, [[10, 16], [10, 17], [10, 18], [14, 16], [14, 17], [14, 18]],
