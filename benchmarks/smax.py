@@ -166,9 +166,16 @@ def behaviour(engines, map_name, episodes, length=102):
 
 
 # ---- learning: ICRL and the sparse-reward baselines after the same CPU budget ---------------
-ICRL_SMAX = dict(  # the knobs chosen for SMAX-lite on 2 CPU cores (see the report)
+# The knobs chosen for SMAX-lite 3m on 2 CPU cores. Replay ratio ~2 (40 x 256 samples per
+# 64 x 25 x 3 agent steps). sample_rows="choice" keeps dead allies (who can only stop) out of
+# the batch: with them, alpha steered the *mean* entropy to its target while living allies
+# stayed near uniform, and the best evaluation in 10 loaded minutes was 0.39 (0.74 without).
+# lr 1e-3 (not the paper's 3e-4) lets alpha fall within minutes: first wins after ~140k env
+# steps, last three evaluations 0.70, 0.79, 0.68 in the same budget.
+ICRL_SMAX = dict(
     num_envs=64, unroll_length=25, updates_per_epoch=40, batch_size=256, gamma=0.99,
-    hidden=(256, 256), lr=3e-4, min_replay=50, max_replay=500, eval_envs=256, eval_every=10)
+    hidden=(256, 256), lr=1e-3, min_replay=50, max_replay=500, sample_rows="choice",
+    eval_envs=256, eval_every=10)
 
 
 def learning_icrl(map_name, seed, budget):

@@ -339,7 +339,7 @@ def test_icrl_beats_random_play_on_the_tiny_battle():
     baseline = random_win_rate(env)
     config = icrl.Config(env="smax:tiny", num_envs=32, unroll_length=16, num_epochs=24,
                          updates_per_epoch=16, gamma=0.9, hidden=(64, 64), min_replay=16,
-                         max_replay=256, eval_every=12, eval_envs=64, verbose=False)
+                         max_replay=256, eval_every=24, eval_envs=32, verbose=False)
     train = icrl.make_train(config, env=env)           # compiled once, trained from two seeds
     evaluate = icrl.make_evaluate(env, config, icrl.make_pieces(env, config), 256)
     for seed in (0, 1):
