@@ -209,6 +209,7 @@ def learning(map_name, algos, seeds, budget, out):
                                        if not math.isnan(v)],
                          "win_rate": [v for _, v in evaluations(metrics)]})
         curves[algo] = runs
+        save_curves(out, map_name, budget, curves)
         finals = [np.mean(r["win_rate"][-3:]) for r in runs]
         print(f"smax_{map_name}_{algo}_win_rate: {np.median(finals):.3f}", flush=True)
         if algo == "icrl":
@@ -216,6 +217,10 @@ def learning(map_name, algos, seeds, budget, out):
             first = [next((t for t, v in zip(r["wall_time"], r["win_rate"]) if v >= 0.5), math.nan)
                      for r in runs]
             print(f"smax_{map_name}_icrl_seconds_to_win_0.5: {np.median(first):.0f}", flush=True)
+
+
+def save_curves(out, map_name, budget, curves):
+    """Per-seed evaluation curves, {map: {budget_s, curves: {algo: [run, ...]}}}, for the notebooks."""
     out.parent.mkdir(parents=True, exist_ok=True)
     existing = json.loads(out.read_text()) if out.exists() else {}
     existing[map_name] = {"budget_s": budget, "curves": curves}
@@ -242,6 +247,11 @@ def main():
         if size not in STEPS:
             parser.error(f"--sizes must be among {list(STEPS)}, got {size}")
 
+    if args.learning and set(args.algos) - {"icrl"}:
+        try:
+            from minicrl import ppo  # noqa: F401
+        except ImportError:
+            parser.error("the baselines need minicrl.ppo, which is not installed here: use --algos icrl")
     jm_smax = None if args.no_jaxmarl else import_jaxmarl()
     print(f"jax_version: {jax.__version__}")
     if jm_smax is not None:
