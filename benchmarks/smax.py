@@ -166,9 +166,16 @@ def behaviour(engines, map_name, episodes, length=102):
 
 
 # ---- learning: ICRL and the sparse-reward baselines after the same CPU budget ---------------
-ICRL_SMAX = dict(  # the knobs chosen for SMAX-lite on 2 CPU cores (see the report)
+# The knobs chosen for SMAX-lite 3m on 2 CPU cores. Replay ratio ~2 (40 x 256 samples per
+# 64 x 25 x 3 agent steps). sample_rows="choice" keeps dead allies (who can only stop) out of
+# the batch: with them, alpha steered the *mean* entropy to its target while living allies
+# stayed near uniform, and the best evaluation in 10 loaded minutes was 0.39 (0.74 without).
+# lr 1e-3 (not the paper's 3e-4) lets alpha fall within minutes: first wins after ~140k env
+# steps, last three evaluations 0.70, 0.79, 0.68 in the same budget.
+ICRL_SMAX = dict(
     num_envs=64, unroll_length=25, updates_per_epoch=40, batch_size=256, gamma=0.99,
-    hidden=(256, 256), lr=3e-4, min_replay=50, max_replay=500, eval_envs=256, eval_every=10)
+    hidden=(256, 256), lr=1e-3, min_replay=50, max_replay=500, sample_rows="choice",
+    eval_envs=256, eval_every=10)
 
 
 def learning_icrl(map_name, seed, budget):
@@ -202,6 +209,7 @@ def learning(map_name, algos, seeds, budget, out):
                                        if not math.isnan(v)],
                          "win_rate": [v for _, v in evaluations(metrics)]})
         curves[algo] = runs
+        save_curves(out, map_name, budget, curves)
         finals = [np.mean(r["win_rate"][-3:]) for r in runs]
         print(f"smax_{map_name}_{algo}_win_rate: {np.median(finals):.3f}", flush=True)
         if algo == "icrl":
@@ -209,6 +217,10 @@ def learning(map_name, algos, seeds, budget, out):
             first = [next((t for t, v in zip(r["wall_time"], r["win_rate"]) if v >= 0.5), math.nan)
                      for r in runs]
             print(f"smax_{map_name}_icrl_seconds_to_win_0.5: {np.median(first):.0f}", flush=True)
+
+
+def save_curves(out, map_name, budget, curves):
+    """Per-seed evaluation curves, {map: {budget_s, curves: {algo: [run, ...]}}}, for the notebooks."""
     out.parent.mkdir(parents=True, exist_ok=True)
     existing = json.loads(out.read_text()) if out.exists() else {}
     existing[map_name] = {"budget_s": budget, "curves": curves}
@@ -235,6 +247,11 @@ def main():
         if size not in STEPS:
             parser.error(f"--sizes must be among {list(STEPS)}, got {size}")
 
+    if args.learning and set(args.algos) - {"icrl"}:
+        try:
+            from minicrl import ppo  # noqa: F401
+        except ImportError:
+            parser.error("the baselines need minicrl.ppo, which is not installed here: use --algos icrl")
     jm_smax = None if args.no_jaxmarl else import_jaxmarl()
     print(f"jax_version: {jax.__version__}")
     if jm_smax is not None:

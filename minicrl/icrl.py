@@ -53,6 +53,7 @@ class Config:
     target_entropy: float | None = None  # None: 0.5 ln|A| (discrete), -0.5 dim (continuous)
     critic_action: str = "relaxed"  # what the critic sees: "relaxed", "softmax" or "onehot"
     tau: float = 1.0                # Gumbel-softmax temperature
+    sample_rows: str = "all"        # "choice": only rows whose agent had > 1 valid action (SMAX)
     eval_envs: int = 64             # environments of one deterministic evaluation
     eval_every: int = 5             # epochs between evaluations
     max_seconds: float | None = None  # stop after this much wall time (lectures, benchmarks)
@@ -79,6 +80,8 @@ def check_config(config: Config) -> None:
         raise ValueError(f"min_replay ({config.min_replay}) exceeds max_replay ({config.max_replay})")
     if config.loss_kind not in LOSS_KINDS:
         raise ValueError(f"loss_kind must be one of {LOSS_KINDS}, got {config.loss_kind!r}")
+    if config.sample_rows not in SAMPLERS:
+        raise ValueError(f"sample_rows must be 'all' or 'choice', got {config.sample_rows!r}")
     if config.critic_action not in CRITIC_ACTIONS:
         raise ValueError(f"critic_action must be one of {CRITIC_ACTIONS}, got {config.critic_action!r}")
 
@@ -407,14 +410,25 @@ def add_to_buffer(buffer: Buffer, chunk: Transition):
     return Buffer(data, jnp.minimum(buffer.size + U, max_size))
 
 
-def sample_batch(key, buffer: Buffer, future, batch_size):
-    """Uniform (t, column) pairs from the filled rows, each with its future goal at future[t, c]."""
+def sample_batch(key, buffer: Buffer, future, batch_size, rows="all"):
+    """Uniform (t, column) pairs from the filled rows, each with its future goal at future[t, c].
+
+    rows="choice" prefers rows whose agent had more than one valid action (a dead SMAX unit
+    can only stop, and would pull the entropy towards 0): of twice the candidates, those first.
+    """
     T, C = buffer.data.episode_id.shape
+    draws = batch_size if rows == "all" else 2 * batch_size
     k_t, k_c = jax.random.split(key)
-    t = jax.random.randint(k_t, (batch_size,), T - buffer.size, T)
-    c = jax.random.randint(k_c, (batch_size,), 0, C)
+    t = jax.random.randint(k_t, (draws,), T - buffer.size, T)
+    c = jax.random.randint(k_c, (draws,), 0, C)
     d = buffer.data
+    if rows == "choice":
+        first = jnp.argsort(d.mask[t, c].sum(-1) <= 1, stable=True)[:batch_size]
+        t, c = t[first], c[first]
     return Batch(d.obs[t, c], d.action[t, c], d.mask[t, c], d.goal[future[t, c], c])
+
+
+SAMPLERS = {"all": sample_batch, "choice": partial(sample_batch, rows="choice")}  # Config.sample_rows
 
 
 # ----------------------------------------------------------------------------------------
@@ -537,7 +551,7 @@ def evaluate_envs(envs, config, pieces, episode_limit, params, key):
 
 
 def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future_indices,
-                m_g=None, g_star=None, head=None, sample_batch=sample_batch, actor_loss=actor_loss):
+                m_g=None, g_star=None, head=None, sample_batch=None, actor_loss=actor_loss):
     """The env's own goal map, commanded goal and action head, unless replaced; checked."""
     g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
     m_g = m_g or env.m_g
@@ -551,7 +565,7 @@ def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future
     if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
         target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
     return Pieces(loss_fn, relabel, m_g, g_star, head or default_head(spec), float(target),
-                  sample_batch, actor_loss)
+                  sample_batch or SAMPLERS[config.sample_rows], actor_loss)
 
 
 _EVALUATORS = {}  # compiled evaluations, one per (env, config, pieces, num_envs, over_seeds)

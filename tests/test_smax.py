@@ -154,6 +154,28 @@ def test_win_ends_one_step_later_and_its_observation_reaches_the_buffer():
     assert int(future[0, 0]) == 1, "the first step's positive goal must be the win"
 
 
+def test_sampling_can_skip_rows_without_a_choice():
+    """Config(sample_rows="choice"): a dead ally's rows (only "stop" valid) stay out of a batch."""
+    T, C, n = 20, 6, 8
+    alive = np.arange(C) % 2 == 0                                  # odd columns: dead allies
+    mask = np.zeros((T, C, n), bool)
+    mask[:, :, 4] = True
+    mask[:, alive, :5] = True
+    example = icrl.Transition(jnp.zeros((C, 3)), jnp.zeros((C, n)), jnp.zeros((C, n), bool),
+                              jnp.zeros((C, 1)), jnp.zeros(C, jnp.int32))
+    chunk = example._replace(obs=jnp.broadcast_to(jnp.arange(C, dtype=jnp.float32)[None, :, None], (T, C, 3)),
+                             action=jnp.zeros((T, C, n)), mask=jnp.asarray(mask), goal=jnp.zeros((T, C, 1)),
+                             episode_id=jnp.zeros((T, C), jnp.int32))
+    buffer = icrl.add_to_buffer(icrl.init_buffer(T, example), chunk)
+    future = jnp.zeros((T, C), jnp.int32)
+    key = jax.random.PRNGKey(0)
+    with_choice = lambda batch: (np.asarray(batch.mask).sum(-1) > 1).mean()
+    assert with_choice(icrl.sample_batch(key, buffer, future, 256, rows="choice")) > 0.9
+    assert with_choice(icrl.sample_batch(key, buffer, future, 256)) < 0.6      # uniform: half
+    with pytest.raises(ValueError, match="sample_rows"):
+        icrl.check_config(icrl.Config(sample_rows="alive"))
+
+
 def test_every_living_ally_reaches_g_star_at_a_win_and_not_before():
     env = make_env("smax:3m")
     state = battle(env, [[10, 16], [10, 17], [10, 18], [14, 16], [14, 17], [14, 18]],
@@ -283,6 +305,17 @@ def test_ablation_flags():
     np.testing.assert_array_equal(jitted(env).m_g(obs), obs.reshape(-1))
 
 
+def test_render_and_animation():
+    from minicrl import plots
+    env = make_env("smax:tiny")
+    states = plots.battle_states(env, jax.random.PRNGKey(0))        # random valid actions
+    assert 1 <= len(states.t) <= env.episode_limit and states.x.shape[1:] == (2,)
+    ax = env.render(type(states)(*(x[-1] for x in states)))
+    assert len(ax.patches) >= 1
+    html = plots.animate_battle(env, states, max_frames=3).to_jshtml()   # what a notebook shows
+    assert html.count("data:image") == min(3, len(states.t)), "the animation must cap its frames"
+
+
 # ---- learning ----------------------------------------------------------------------------
 def random_win_rate(env, num_envs=256):
     """Win rate of uniformly random valid actions over the first episode of each env."""
@@ -306,7 +339,7 @@ def test_icrl_beats_random_play_on_the_tiny_battle():
     baseline = random_win_rate(env)
     config = icrl.Config(env="smax:tiny", num_envs=32, unroll_length=16, num_epochs=24,
                          updates_per_epoch=16, gamma=0.9, hidden=(64, 64), min_replay=16,
-                         max_replay=256, eval_every=12, eval_envs=64, verbose=False)
+                         max_replay=256, eval_every=24, eval_envs=32, verbose=False)
     train = icrl.make_train(config, env=env)           # compiled once, trained from two seeds
     evaluate = icrl.make_evaluate(env, config, icrl.make_pieces(env, config), 256)
     for seed in (0, 1):

@@ -59,6 +59,8 @@ Deliberate differences from jaxmarl 0.2.0, all small:
   - world_state scales positions by the map size and cooldowns by the unit's cooldown
     (JaxMARL passes raw map units and seconds), and appends the agent's one-hot id (as
     JaxMARL's MAPPO wrapper does);
+  - a new cooldown's random jitter is drawn once per unit and step, not once per tick (only
+    a zergling can fire twice within one step, and then both shots share the draw);
   - random numbers come from other draws of the same distributions (e.g. the heuristic
     enemy's choice of which visible unit to walk to), so runs are not bit-identical to
     JaxMARL's, only alike in distribution.
@@ -408,6 +410,8 @@ class SmaxEnv:
                 k = attack[u] - NUM_MOVES
                 target = N + k if u < N else N - 1 - k
                 ax.plot(*zip(pos[u], pos[target]), color=color, lw=0.8, alpha=0.7)
+        ax.text(0.5, MAP_SIZE - 0.5, "allies", color="tab:blue", fontsize=7, va="top")
+        ax.text(MAP_SIZE - 0.5, MAP_SIZE - 0.5, "enemies", color="tab:red", fontsize=7, va="top", ha="right")
         ax.set(xlim=(0, MAP_SIZE), ylim=(0, MAP_SIZE), aspect="equal", xticks=[], yticks=[])
         ax.set_title(title if title is not None else f"step {int(state.t)}", fontsize=9)
         return ax
