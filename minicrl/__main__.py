@@ -1,8 +1,11 @@
-"""Command line: python -m minicrl train|eval|demo ...
+"""Command line: python -m minicrl train|eval|demo|compare ...
 
-    python -m minicrl train --env grid:switches --seed 0 --out runs/x
-    python -m minicrl eval  --env grid:switches --params runs/x/params.npz
-    python -m minicrl demo  --out runs/demo
+    python -m minicrl train   --env grid:switches --seed 0 --out runs/x [--algo icrl|ippo|mappo]
+    python -m minicrl eval    --env grid:switches --params runs/x/params.npz [--algo ...]
+    python -m minicrl demo    --out runs/demo
+    python -m minicrl compare --env grid:switches --algos icrl ippo --seeds 3 --seconds 120
+
+ippo and mappo are the paper's baselines (minicrl.ppo), trained on the sparse goal reward.
 """
 from __future__ import annotations
 
@@ -13,24 +16,44 @@ import math
 import pathlib
 
 import jax
+import numpy as np
 
-from minicrl import icrl
+from minicrl import icrl, ppo
 from minicrl.envs import make_env
 
 DEMO_ENV = "grid:switches"  # two agents learn to hold both switches at once, in about a minute
+ALGOS = ("icrl", *ppo.ALGOS)
 
 
-def run_training(config: icrl.Config, out: pathlib.Path, animate: bool):
+def make_config(algo, env_name, seed=0, **changes):
+    """ICRL's Config, or PPO's with the sweep's settings for this env (ppo.TUNED); checked."""
+    if algo == "icrl":
+        config = dataclasses.replace(icrl.Config(env=env_name, seed=seed), **changes)
+        icrl.check_config(config)
+    else:
+        config = ppo.tuned_config(env_name, algo, seed=seed, **changes)
+        ppo.check_config(config)
+    return config
+
+
+def without_nan(values):
+    """JSON has no nan: None instead (metrics hold nan where an epoch was not evaluated)."""
+    return [None if isinstance(v, float) and math.isnan(v) else v for v in np.asarray(values).tolist()]
+
+
+def run_training(config, algo, out: pathlib.Path, animate: bool):
     """Train, then write metrics.json, params.npz, curve.png (and episode.gif)."""
     from minicrl import plots
 
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(config.env)
-    params, metrics = icrl.make_train(config, env)(jax.random.PRNGKey(config.seed))
+    train = icrl.make_train(config, env) if algo == "icrl" else ppo.make_train(config, env, algo)
+    params, metrics = train(jax.random.PRNGKey(config.seed))
     icrl.save(out / "params.npz", params)
-    clean = {k: [None if isinstance(v, float) and math.isnan(v) else v for v in vs] for k, vs in metrics.items()}
-    (out / "metrics.json").write_text(json.dumps({"config": dataclasses.asdict(config), "metrics": clean}))
-    plots.learning_curve(metrics, out / "curve.png", title=f"ICRL on {config.env}")
+    clean = {k: without_nan(vs) for k, vs in metrics.items()}
+    (out / "metrics.json").write_text(json.dumps({"algo": algo, "config": dataclasses.asdict(config),
+                                                  "metrics": clean}))
+    plots.learning_curve(metrics, out / "curve.png", title=f"{algo.upper()} on {config.env}")
     written = [out / "metrics.json", out / "params.npz", out / "curve.png"]
     if animate and config.env.startswith("grid:"):
         positions, episode = plots.grid_episodes(env, params, jax.random.PRNGKey(config.seed + 1), config)
@@ -43,37 +66,94 @@ def run_training(config: icrl.Config, out: pathlib.Path, animate: bool):
         print(f"wrote {path}")
 
 
+def run_compare(env_name, algos, seeds, configs, out: pathlib.Path):
+    """Train every algorithm on `seeds` seeds (vmapped, one budget for all its seeds), draw
+    mean +- 1 sigma of the evaluation success on one axis, and compare the final scores."""
+    import matplotlib.pyplot as plt
+    from minicrl import plots, stats
+
+    out.mkdir(parents=True, exist_ok=True)
+    env = make_env(env_name)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    scores, saved = {}, {}
+    for algo in algos:
+        if algo == "icrl":
+            _, metrics = icrl.train_seeds(configs[algo], keys, env)
+        else:
+            _, metrics = ppo.train_seeds(configs[algo], keys, env, algo)
+        plots.seed_bands(ax, metrics, label=algo.upper())
+        scores[algo] = stats.final_score(metrics["eval_success"])          # (S,)
+        saved[algo] = {k: [without_nan(row) for row in v] for k, v in metrics.items()}
+        print(f"{algo}: final score (mean of the last 3 evaluations) {np.mean(scores[algo]):.2f} "
+              f"+- {np.std(scores[algo]):.2f} over {seeds} seeds, {int(metrics['env_steps'][0, -1])} "
+              f"env steps in {metrics['wall_time'][0, -1]:.0f} s", flush=True)
+    for other in algos[1:]:
+        p, lo, hi = stats.probability_of_improvement(scores[algos[0]], scores[other])
+        print(f"probability of improvement of {algos[0]} over {other}: {p:.2f} (95% interval {lo:.2f}-{hi:.2f})")
+    ax.set(ylim=(-0.02, 1.02), title=f"{' vs '.join(a.upper() for a in algos)} on {env_name}")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "compare.png", dpi=110)
+    (out / "metrics.json").write_text(json.dumps({"env": env_name, "seeds": seeds, "metrics": saved}))
+    for path in (out / "compare.png", out / "metrics.json"):
+        print(f"wrote {path}")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m minicrl", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     for name in ("train", "demo"):
-        p = sub.add_parser(name, help=f"{name} ICRL and write metrics, params and plots")
+        p = sub.add_parser(name, help=f"{name} an agent and write metrics, params and plots")
         p.add_argument("--env", default=DEMO_ENV, help="environment name, e.g. grid:maze")
         p.add_argument("--seed", type=int, default=0)
         p.add_argument("--epochs", type=int, default=None, help="training epochs (default: Config)")
         p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs") / name)
+        if name == "train":
+            p.add_argument("--algo", choices=ALGOS, default="icrl", help="ICRL or a sparse-reward baseline")
     p = sub.add_parser("eval", help="deterministic success rate of saved parameters")
     p.add_argument("--env", default=DEMO_ENV)
     p.add_argument("--params", type=pathlib.Path, required=True)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--algo", choices=ALGOS, default="icrl", help="the algorithm that trained them")
+    p = sub.add_parser("compare", help="several algorithms over seeds, curves as mean +- 1 sigma bands")
+    p.add_argument("--env", default=DEMO_ENV)
+    p.add_argument("--algos", nargs="+", choices=ALGOS, default=list(ALGOS))
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--seconds", type=float, default=60.0,
+                   help="wall-clock budget per algorithm, shared by its seeds (they train vmapped)")
+    p.add_argument("--epochs", type=int, default=None, help="train this many epochs instead of --seconds")
+    p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs") / "compare")
     args = parser.parse_args(argv)
 
     try:  # bad arguments end in one sentence, not a traceback
         env = make_env(args.env)
         if args.command == "eval":
-            rate = icrl.evaluate(icrl.load(args.params), env, jax.random.PRNGKey(args.seed))
+            params = icrl.load(args.params)
+            key = jax.random.PRNGKey(args.seed)
+            rate = icrl.evaluate(params, env, key) if args.algo == "icrl" else ppo.evaluate(params, env, key)
+        elif args.command == "compare":
+            if args.seeds < 1:
+                raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
+            budget = dict(num_epochs=args.epochs, max_seconds=None) if args.epochs else \
+                dict(num_epochs=1_000_000, max_seconds=args.seconds)
+            configs = {a: make_config(a, args.env, verbose=False, **budget) for a in args.algos}
+            if not env.is_jax:
+                raise ValueError(f"compare trains seeds vmapped and needs a JAX env; {args.env} steps "
+                                 f"on the host: use train --seed for each seed")
         else:
-            config = icrl.Config(env=args.env, seed=args.seed)
-            if args.epochs is not None:
-                config = dataclasses.replace(config, num_epochs=args.epochs)
-            icrl.check_config(config)
+            changes = {} if args.epochs is None else {"num_epochs": args.epochs}
+            algo = getattr(args, "algo", "icrl")
+            config = make_config(algo, args.env, args.seed, **changes)
     except (ValueError, OSError) as error:
         parser.exit(2, f"error: {error}\n")
     if args.command == "eval":
         print(f"evaluation success: {rate:.3f}")
+    elif args.command == "compare":
+        run_compare(args.env, args.algos, args.seeds, configs, args.out)
     else:
-        run_training(config, args.out, animate=args.command == "demo")
+        run_training(config, algo, args.out, animate=args.command == "demo")
 
 
 if __name__ == "__main__":

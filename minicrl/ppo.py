@@ -69,9 +69,9 @@ class Config:
 # The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
 # {3e-4, 1e-3}, one seed, once per env and algorithm) chose these; the table is in its docstring.
 TUNED = {
-    ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 1e-3},
     ("grid:maze", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
-    ("grid:switches", "ippo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("grid:switches", "ippo"): {"ent_coef": 0.0, "lr": 3e-4},
     ("grid:switches", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
 }
 
@@ -289,7 +289,7 @@ class Setup(NamedTuple):
 def acting_pieces(env) -> icrl.Pieces:
     """The parts of icrl.Pieces that acting and evaluation use; the losses' stay None."""
     head = categorical_head if env.action_spec.kind == "discrete" else gaussian_head
-    return icrl.Pieces(None, None, env.m_g, jnp.asarray(env.g_star, jnp.float32), head, math.nan)
+    return icrl.Pieces(None, None, env.m_g, jnp.asarray(env.g_star, jnp.float32), head, None)
 
 
 def critic_input(envs: icrl.BatchedEnv, runner: icrl.Runner, algo):
@@ -362,7 +362,7 @@ def epoch_keys(key, epoch):
 
 
 class Run(NamedTuple):
-    """The compiled pieces of a run (of one seed, or of several vmapped over a leading axis)."""
+    """The compiled pieces of a run (of one seed, or vmapped over a leading axis of seeds)."""
     init: Callable         # key -> (TrainState, Runner)
     keys: Callable         # key, epoch -> (k_collect, k_update, k_eval)
     collect: Callable      # params, runner, key -> (runner, trajectory, last_value, statistics)
@@ -370,8 +370,8 @@ class Run(NamedTuple):
     evaluate: Callable     # params, key -> deterministic success rate
 
 
-def make_run(config: Config, env, algo, reward_fn, seeds=False) -> Run:
-    """Check the inputs and build the run's pieces; seeds=True vmaps them over seeds."""
+def make_run(config: Config, env, algo, reward_fn, over_seeds=False) -> Run:
+    """Check the inputs and compile the run's pieces, as icrl.make_loop does."""
     check_config(config)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
@@ -382,28 +382,26 @@ def make_run(config: Config, env, algo, reward_fn, seeds=False) -> Run:
     if algo == "mappo" and envs.world_state is None:
         raise ValueError("algo='mappo' needs the env's world state for its centralised critic, and this "
                          "environment has no world_state(state) (host envs: BatchedEnv.world_state)")
-    if seeds and not env.is_jax:
-        raise ValueError("train_seeds vmaps over seeds and needs a JAX environment; for a host "
-                         "environment (is_jax=False) call make_train once per seed")
+    if over_seeds and not env.is_jax:
+        raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
+                         "seed by seed with make_train")
     setup = Setup(algo, env.action_spec.kind, reward_fn or goal_reward, acting_pieces(env))
     probe = icrl.batched(env, 1)
     critic_dim = env.obs_dim if algo == "ippo" else \
         np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
-    evaluate_fn = icrl.make_evaluate(env, config, setup.pieces, config.eval_envs)
-    pieces = Run(init=partial(init_run, envs, env, config, setup, critic_dim), keys=epoch_keys,
-                 collect=partial(collect, envs, config, setup),
-                 update=partial(update_epoch, config=config, g_star=setup.pieces.g_star, kind=setup.kind),
-                 evaluate=evaluate_fn)
-    if seeds:
-        return Run(*(jax.jit(jax.vmap(f, in_axes=(0, None) if f is epoch_keys else 0)) for f in pieces))
-    jit_if_jax = jax.jit if env.is_jax else (lambda f: f)   # host envs: a Python loop around jitted halves
-    return pieces._replace(init=jit_if_jax(pieces.init), keys=jax.jit(epoch_keys),
-                           collect=jit_if_jax(pieces.collect), update=jax.jit(pieces.update))
+    spread = jax.vmap if over_seeds else (lambda f: f)               # over the seed axis
+    compiled = jax.jit if env.is_jax else (lambda f: f)             # host envs: a Python loop
+    return Run(
+        init=compiled(spread(partial(init_run, envs, env, config, setup, critic_dim))),
+        keys=jax.jit(jax.vmap(epoch_keys, in_axes=(0, None)) if over_seeds else epoch_keys),
+        collect=compiled(spread(partial(collect, envs, config, setup))),
+        update=jax.jit(spread(partial(update_epoch, config=config, g_star=setup.pieces.g_star, kind=setup.kind))),
+        evaluate=icrl.make_evaluate(env, config, setup.pieces, config.eval_envs, over_seeds))
 
 
 def run_epochs(run: Run, key, config: Config):
-    """The loop of train() and train_seeds(): collect, update, evaluate, log one row per epoch.
-    Row values are scalars for one seed, (S,) arrays for several."""
+    """The loop of train() and train_seeds(): collect, update, evaluate, one row per epoch.
+    Returns the final params and the rows, whose values are () or (S,) arrays."""
     steps_per_epoch = config.num_envs * config.unroll_length       # env steps, not agent steps
     state, runner = run.init(key)
     rows, start = [], time.perf_counter()
@@ -411,20 +409,35 @@ def run_epochs(run: Run, key, config: Config):
         k_collect, k_update, k_eval = run.keys(key, epoch)
         runner, traj, last_value, row = run.collect(state.params, runner, k_collect)
         state, info = run.update(state, traj, last_value, k_update)
-        icrl.check_finite(jax.tree.map(jnp.sum, info), epoch)   # the sum is nan if any seed's is
+        icrl.check_finite(info, epoch)
         row.update(info)
         last = epoch == config.num_epochs or (
             config.max_seconds is not None and time.perf_counter() - start >= config.max_seconds)
         report = epoch % config.eval_every == 0 or last
         if report:
             row["eval_success"] = run.evaluate(state.params, k_eval)
-        row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch,
-               **{k: np.asarray(v, float) for k, v in row.items()}, "wall_time": time.perf_counter() - start}
-        rows.append(row)
+        row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch, **row,
+               "wall_time": time.perf_counter() - start}
+        rows.append({k: np.asarray(v) for k, v in row.items()})
         if config.verbose and report:
-            print(progress_line(row), flush=True)
+            print(progress_line({k: np.mean(v) for k, v in rows[-1].items()}), flush=True)
         if last:
             return state.params, rows
+
+
+def make_loop(config: Config, env, algo, reward_fn, over_seeds):
+    """train(key) -> (params, metrics) for one seed, or for keys (S, 2) when over_seeds."""
+    run = make_run(config, env, algo, reward_fn, over_seeds)
+
+    def train(key):
+        params, rows = run_epochs(run, key, config)
+        names = list(dict.fromkeys(k for row in rows for k in row))
+        shape = (len(key),) if over_seeds else ()
+        metrics = {k: np.stack([np.broadcast_to(row.get(k, math.nan), shape) for row in rows], axis=-1)
+                   for k in names}                                    # (S, epochs) or (epochs,)
+        return params, metrics if over_seeds else {k: v.tolist() for k, v in metrics.items()}
+
+    return train
 
 
 def make_train(config: Config, env=None, algo="ippo", reward_fn=None):
@@ -433,27 +446,20 @@ def make_train(config: Config, env=None, algo="ippo", reward_fn=None):
 
     env defaults to make_env(config.env); algo is "ippo" or "mappo"; reward_fn(obs, next_obs,
     done, info) -> (E,) replaces the sparse goal reward (obs (E, N, obs_dim))."""
-    run = make_run(config, env, algo, reward_fn)
-
-    def train(key):
-        params, rows = run_epochs(run, key, config)
-        names = list(dict.fromkeys(k for row in rows for k in row))
-        scalar = lambda v: v.item() if isinstance(v, np.ndarray) else v   # epoch, env_steps stay ints
-        return params, {k: [scalar(row.get(k, math.nan)) for row in rows] for k in names}
-
-    return train
+    return make_loop(config, env, algo, reward_fn, over_seeds=False)
 
 
 def train_seeds(config: Config, keys, env=None, algo="ippo", reward_fn=None):
-    """Several seeds at once, vmapped (JAX envs): keys (S, 2) -> (params with a leading S axis,
-    {name: np.ndarray (S, epochs)}). Seed k gives what make_train gives with keys[k]; a time
-    budget (max_seconds) is shared by all seeds."""
-    run = make_run(config, env, algo, reward_fn, seeds=True)
-    params, rows = run_epochs(run, jnp.asarray(keys), config)
-    S = len(keys)
-    names = list(dict.fromkeys(k for row in rows for k in row))
-    return params, {k: np.stack([np.broadcast_to(row.get(k, math.nan), (S,)) for row in rows], axis=1)
-                    for k in names}
+    """Train one seed per key at once, each epoch's pieces vmapped over a seed axis (JAX envs).
+
+    keys: (S, 2). Seed k computes what make_train(...)(keys[k]) computes; a time budget
+    (max_seconds) is shared by all seeds. Returns params with a leading seed axis and
+    metrics {name: (S, epochs) array}, as icrl.train_seeds.
+    """
+    keys = jnp.asarray(keys)
+    if keys.ndim != 2:
+        raise ValueError(f"keys must be (S, 2), one PRNG key per seed, got shape {keys.shape}")
+    return make_loop(config, env, algo, reward_fn, over_seeds=True)(keys)
 
 
 def evaluate(params, env, key, config: Config = Config(), num_envs=None):
@@ -462,8 +468,8 @@ def evaluate(params, env, key, config: Config = Config(), num_envs=None):
 
 
 def progress_line(row):
-    get = lambda k: float(np.mean(row.get(k, math.nan)))   # the mean over seeds, if several
-    return (f"epoch {row['epoch']:4d} | env steps {row['env_steps']:8d} | "
+    get = lambda k: row.get(k, math.nan)
+    return (f"epoch {int(row['epoch']):4d} | env steps {int(row['env_steps']):8d} | "
             f"{row['env_steps'] / row['wall_time']:7.0f} steps/s | eval success {get('eval_success'):.2f} | "
             f"train success {get('train_success'):.2f} | value loss {get('value_loss'):.4f} | "
             f"entropy {get('entropy'):.2f} | approx kl {get('approx_kl'):.4f}")

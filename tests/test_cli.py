@@ -27,10 +27,39 @@ def test_train_writes_metrics_params_and_curve(tmp_path):
     assert "features" in mismatched.stderr, mismatched.stderr
 
 
+def test_train_a_baseline_then_eval_it(tmp_path):
+    out = tmp_path / "ippo"
+    result = minicrl("train", "--algo", "ippo", "--env", "grid:maze", "--epochs", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    for name in ("metrics.json", "params.npz", "curve.png"):
+        assert (out / name).stat().st_size > 0, f"{name} missing"
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["algo"] == "ippo" and saved["metrics"]["epoch"] == [1, 2]
+    assert saved["metrics"]["env_steps"] == [1024, 2048] and "value_loss" in saved["metrics"]
+    evaluated = minicrl("eval", "--algo", "ippo", "--env", "grid:maze", "--params", str(out / "params.npz"))
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert 0.0 <= float(evaluated.stdout.split("evaluation success:")[1]) <= 1.0
+
+
+def test_compare_draws_seed_bands_and_scores(tmp_path):
+    out = tmp_path / "compare"
+    result = minicrl("compare", "--env", "grid:maze", "--algos", "icrl", "ippo", "--seeds", "2",
+                     "--epochs", "2", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert (out / "compare.png").stat().st_size > 0
+    assert "probability of improvement of icrl over ippo" in result.stdout, result.stdout
+    saved = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert set(saved) == {"icrl", "ippo"}
+    assert len(saved["ippo"]["eval_success"]) == 2 and len(saved["ippo"]["eval_success"][0]) == 2
+
+
 @pytest.mark.parametrize("args, words", [
     (("train", "--env", "grid:nope"), ["unknown environment", "grid:maze"]),
     (("train", "--env", "grid:maze", "--epochs", "-1"), ["num_epochs"]),
     (("eval", "--env", "grid:maze", "--params", "missing.npz"), ["missing.npz"]),
+    (("train", "--algo", "sac"), ["--algo", "ippo", "mappo"]),
+    (("train", "--algo", "ippo", "--epochs", "0"), ["num_epochs"]),
+    (("compare", "--seeds", "0"), ["--seeds"]),
 ])
 def test_bad_arguments_fail_with_a_sentence(args, words):
     result = minicrl(*args)
