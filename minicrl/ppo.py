@@ -67,7 +67,8 @@ class Config:
 
 
 # The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
-# {3e-4, 1e-3}, one seed, once per env and algorithm) chose these; the table is in its docstring.
+# {3e-4, 1e-3}, one seed, once per env and algorithm) chose IPPO's; the table is in its
+# docstring. MAPPO's sweep is unfinished: it keeps PureJaxRL's defaults.
 TUNED = {
     ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 1e-3},
     ("grid:maze", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
