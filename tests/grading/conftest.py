@@ -17,6 +17,7 @@ import json
 import os
 import pathlib
 import sys
+import time
 import traceback
 
 import pytest
@@ -230,6 +231,7 @@ def describe(item):
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
     if CHILD is not None:
+        item._grading_start = time.perf_counter()
         event(event="start", **describe(item))
 
 
@@ -240,7 +242,8 @@ def pytest_runtest_makereport(item, call):
     if CHILD is not None:
         if call.when == "call" or (call.when == "setup" and report.failed):
             kind, message = ("pass", "") if report.passed else translate(call.excinfo, item)
-            event(event="result", passed=report.passed, kind=kind, message=message, **describe(item))
+            event(event="result", passed=report.passed, kind=kind, message=message,
+                  seconds=round(time.perf_counter() - item._grading_start, 1), **describe(item))
     elif exercise_of(item) and call.when == "call":
         info = describe_parent(item)
         GRADES[item.nodeid] = (info, report.passed, "" if report.passed else str(

@@ -80,11 +80,11 @@ class OracleCalled(Exception):
     """The graded code called minicrl's own answer to the exercise."""
 
 
-def raiser(name):
+def raiser(function, what):
     def refuse(*args, **kwargs):
-        raise OracleCalled(f"{name} called minicrl's own {name} (the oracle). The exercise is to "
-                           f"write it yourself: re-exporting or calling the oracle scores 0")
-    refuse.__name__ = name
+        raise OracleCalled(f"{function} called {what}, the oracle. The exercise is to write it "
+                           f"yourself: re-exporting or calling the oracle scores 0")
+    refuse.__name__ = function
     return refuse
 
 
@@ -93,8 +93,8 @@ def oracle_targets(function):
     from minicrl import icrl
     from minicrl.envs.grid import GridEnv
     if FUNCTION_TO_EXERCISE[function] == "ex03_goal_maps":
-        return [(GridEnv, "m_g")]          # the env's own goal maps
-    return [(icrl, function)]
+        return [(GridEnv, "m_g", "the env's own goal map (GridEnv.m_g)")]
+    return [(icrl, function, f"minicrl.icrl.{function}")]
 
 
 class Patched:
@@ -115,7 +115,7 @@ class Patched:
 
 
 def refusing(functions):
-    return Patched([(obj, attr, raiser(f)) for f in functions for obj, attr in oracle_targets(f)])
+    return Patched([(obj, attr, raiser(f, what)) for f in functions for obj, attr, what in oracle_targets(f)])
 
 
 def load_learner(path: pathlib.Path, exercise: str):

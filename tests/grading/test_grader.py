@@ -53,6 +53,9 @@ def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path
     for i, m in enumerate(mutants):
         impls.append({"name": f"mutant{i}", "dir": str(write_mutant(m, tmp_path / f"mutant{i}")),
                       "functions": [m.function]})
+    cheat = FIXTURES / "cheat" / f"{exercise}.py"
+    if cheat.exists():      # re-exports or calls the oracle
+        impls.append({"name": "cheat", "dir": str(cheat.parent), "functions": None})
     results = gradelib.run_exercise(HERE / f"test_{exercise}.py", impls, skip_learning=True)
     by_impl = {}
     for r in results.values():
@@ -60,6 +63,8 @@ def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path
     for alt in ALTERNATIVES:
         failed = [f"{r['key']}: {r['message'][:300]}" for r in by_impl.get(alt, []) if not r["passed"]]
         assert by_impl.get(alt) and not failed, f"the correct answer {alt} fails:\n" + "\n".join(failed)
+    for r in by_impl.get("cheat", []):
+        assert not r["passed"] and "scores 0" in r["message"], f"the oracle's own function passes: {r}"
     lines = []
     for i, m in enumerate(mutants):
         mine = by_impl.get(f"mutant{i}", [])
