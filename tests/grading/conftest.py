@@ -17,6 +17,7 @@ import json
 import os
 import pathlib
 import sys
+import threading
 import time
 import traceback
 
@@ -61,10 +62,18 @@ def pytest_configure(config):
     if spec:
         CHILD = json.loads(pathlib.Path(spec).read_text())
         CHILD["file"] = open(CHILD["results"], "a", buffering=1)
+        threading.Thread(target=exit_with_parent, args=(os.getppid(),), daemon=True).start()
     elif not is_grading_run(config) or (impl_value(config) == "solutions" and not (gradelib.ROOT / "solutions").is_dir()):
         config._grading_impl = None     # not grading, or a student copy (make handout): make grade
     else:
         config._grading_impl = gradelib.resolve_impl(impl_value(config))
+
+
+def exit_with_parent(parent):
+    """A child whose grader died (killed, timed out) stops too, instead of running on."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
 
 
 def is_grading_run(config):
@@ -269,16 +278,16 @@ def translate(excinfo, item):
         return "error", str(e)
     name = type(e).__name__
     first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-    if name in TRACER_ERRORS:
-        return "error", (f"{function} must run under jax.jit, and it does not: it turned a traced "
-                         f"array into a Python value (an `if` or `while` on an array, float(x), "
-                         f"int(x), np.asarray(x), x.item()...). Use jnp.where, jnp.maximum or "
-                         f"jax.lax.cond instead. JAX said: {name}: {first[:300]}")
     graded = [f for f in traceback.extract_tb(e.__traceback__)
-              if "graded_" in f.filename or "/tests/grading/" not in f.filename and
+              if "/tests/grading/" not in f.filename and
               f.filename.endswith(tuple(f"{ex}.py" for ex in gradelib.EXERCISES))]
     where = f" at line {graded[-1].lineno} of {pathlib.Path(graded[-1].filename).name}: `{graded[-1].line}`" \
         if graded else ""
+    if name in TRACER_ERRORS:
+        return "error", (f"{function} must run under jax.jit, and it does not{where or ''}: it turns a "
+                         f"traced array into a Python value (an `if` or `while` on an array, float(x), "
+                         f"int(x), np.asarray(x), x.item()...). Use jnp.where, jnp.maximum or "
+                         f"jax.lax.cond instead. JAX said: {name}: {first[:200]}")
     return "error", f"{function} raised {name}: {first[:400]}{where}"
 
 

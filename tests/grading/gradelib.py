@@ -164,7 +164,18 @@ def expect_shape(name, value, shape, inputs=""):
         fail(f"{name}{inputs}: expected shape {tuple(shape)}, got {tuple(got)}")
 
 
-def expect_close(name, got, expected, inputs="", rtol=1e-4, atol=1e-5):
+def diagnosis(got, candidates, rtol=1e-4, atol=1e-5):
+    """' It equals <what>.' when the wrong value matches a known mistake, else ''."""
+    got = np.asarray(got, np.float64)
+    for what, value in candidates.items():
+        value = np.asarray(value, np.float64)
+        if value.shape == got.shape and np.allclose(got, value, rtol=rtol, atol=atol):
+            return f" Your value equals {what}."
+    return ""
+
+
+def expect_close(name, got, expected, inputs="", rtol=1e-4, atol=1e-5, mistakes=None):
+    """mistakes: {description: value} of known wrong answers, named in the message if matched."""
     got, expected = np.asarray(got, np.float64), np.asarray(expected, np.float64)
     expect_shape(name, got, expected.shape, inputs)
     if not np.all(np.isfinite(got)):
@@ -173,7 +184,8 @@ def expect_close(name, got, expected, inputs="", rtol=1e-4, atol=1e-5):
     if bad.any():
         where = tuple(int(i[0]) for i in np.nonzero(bad)) if got.ndim else ()
         at = f" (first mismatch at index {where}: {got[where]:.6g} vs {expected[where]:.6g})" if where else ""
-        fail(f"{name}{inputs}: expected {show(expected)}, got {show(got)}{at}")
+        fail(f"{name}{inputs}: expected {show(expected)}, got {show(got)}{at}."
+             + diagnosis(got, mistakes or {}, rtol, atol))
 
 
 def chi2_pvalue(counts, probs):
@@ -274,7 +286,8 @@ def expect_learns(function, success, threshold, task="a 12-cell room (one agent,
 
 
 def train_and_evaluate(env, seed, config=None, **pieces):
-    """Train ICRL on env with some pieces replaced; the final deterministic success rate."""
+    """Train ICRL on env with some pieces replaced; the final deterministic success rate.
+    (An answer that cannot run under jit fails in the first epoch's trace, a second or so.)"""
     import jax
     from minicrl import icrl
     jax.clear_caches()   # the oracle's jitted helpers must trace the graded function anew

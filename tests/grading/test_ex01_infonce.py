@@ -43,9 +43,13 @@ def test_energy_matches_oracle(learner, seed):
     energy = jax.jit(learner.energy)
     for B, K, d, scale in [(5, 5, 8, 1.0), (16, 9, 4, 3.0), (3, 7, 64, 0.1), (6, 6, 1, 2.0)]:
         phi, psi = reps(seed, B, K, d, scale)
-        expect_close("energy", energy(phi, psi), ORACLE.energy(phi, psi),
+        want = ORACLE.energy(phi, psi)
+        expect_close("energy", energy(phi, psi), want,
                      f"(phi {phi.shape}, psi {psi.shape}, entries ~ N(0, {scale}^2), seed {seed})",
-                     rtol=1e-3, atol=1e-3)
+                     rtol=1e-3, atol=1e-3, mistakes={
+                         "+distance (the sign is wrong: F = -||phi - psi||)": -want,
+                         "minus the SQUARED distance (take the square root)": -(want**2 - 1e-6),
+                         "the energy of psi against phi (transposed)": ORACLE.energy(psi, phi).T})
     phi, _ = reps(seed, 4, 4, 8)          # identical rows: distance 0 on the diagonal
     expect_close("energy", energy(phi, phi), ORACLE.energy(phi, phi),
                  "(phi == psi, so the diagonal distances are 0)", rtol=1e-3, atol=1e-3)
@@ -72,6 +76,7 @@ def test_energy_gradient_is_finite_where_distance_is_zero(learner):
 @pytest.mark.learning
 def test_energy_plugged_into_training_still_learns(learner):
     from minicrl import icrl
+    jax.jit(learner.energy)(*reps(0, 2, 2, 3))     # fails fast where the unit tests failed
     with gradelib.Patched([(icrl, "energy", learner.energy)]):   # critic_loss calls icrl.energy
         success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0)
     gradelib.expect_learns("energy", success, gradelib.THRESHOLD["room"])
@@ -88,6 +93,23 @@ def test_infonce_shape(learner):
             expect_shape("infonce_loss", loss, (), f"(logits ({B}, {B}), kind={kind!r}): a scalar loss")
 
 
+def known_mistakes(logits, kind, c):
+    """The values of the usual wrong answers, so that a failure can name the mistake."""
+    x = np.asarray(logits, np.float64)
+    lse = lambda a, axis: np.log(np.exp(x - x.max(axis, keepdims=True)).sum(axis)) + x.max(axis)
+    fwd, bwd = np.mean(lse(x, 1) - np.diag(x)), np.mean(lse(x, 0) - np.diag(x))
+    rows, cols = np.mean(lse(x, 1) ** 2), np.mean(lse(x, 0) ** 2)
+    part = {"forward": fwd, "backward": bwd, "symmetric": fwd + bwd}[kind]
+    out = {"the loss with the penalty on the COLUMNS' logsumexp (it belongs to the rows)": part + c * cols,
+           "the loss without the penalty": part,
+           "the loss with the penalty not squared (c * mean(row logsumexp))": part + c * np.mean(lse(x, 1)),
+           "minus the loss (a sign error)": -part + c * rows}
+    for other, value in {"forward": fwd, "backward": bwd, "symmetric": fwd + bwd}.items():
+        if other != kind:
+            out[f"the loss of kind={other!r} (check how `kind` is chosen)"] = value + c * rows
+    return out
+
+
 @pytest.mark.grades("infonce_loss", points=3)
 @pytest.mark.parametrize("kind", KINDS)
 def test_infonce_matches_oracle(learner, kind):
@@ -98,7 +120,7 @@ def test_infonce_matches_oracle(learner, kind):
         expect_close(f"infonce_loss(logits, kind={kind!r}, logsumexp_penalty={penalty})",
                      loss(logits, kind, penalty), ORACLE.infonce_loss(logits, kind, penalty),
                      f" on random non-symmetric ({B}, {B}) logits (seed {seed}, scale {scale})",
-                     rtol=1e-4, atol=1e-4)
+                     rtol=1e-4, atol=1e-4, mistakes=known_mistakes(logits, kind, penalty))
     # the gradient too: a stop_gradient in the wrong place gives the right value, no learning
     logits = logits_of(7, 6)
     got = jax.jit(jax.grad(learner.infonce_loss), static_argnums=1)(logits, kind, 0.1)
@@ -132,5 +154,6 @@ def test_infonce_is_smallest_for_the_right_pairing(learner):
 @pytest.mark.grades("infonce_loss", points=1)
 @pytest.mark.learning
 def test_infonce_plugged_into_training_still_learns(learner):
+    jax.jit(learner.infonce_loss, static_argnums=1)(logits_of(0, 3), "symmetric", 0.1)   # fails fast
     success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, loss_fn=learner.infonce_loss)
     gradelib.expect_learns("infonce_loss", success, gradelib.THRESHOLD["room"])

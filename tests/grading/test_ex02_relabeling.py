@@ -119,6 +119,7 @@ def check_truncated_geometric(fn, gamma, seed):
 @pytest.mark.grades("sample_future_indices", points=1)
 @pytest.mark.learning
 def test_future_plugged_into_training_still_learns(learner):
+    draws(learner.sample_future_indices, LAYOUTS["mixed episodes"], 0.9, 2, 0)   # fails fast
     success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, relabel=learner.sample_future_indices)
     gradelib.expect_learns("sample_future_indices", success, gradelib.THRESHOLD["room"])
 
@@ -217,5 +218,6 @@ def check_uniform_batch(fn, which, seed):
 @pytest.mark.grades("sample_batch", points=1)
 @pytest.mark.learning
 def test_batch_plugged_into_training_still_learns(learner):
+    batches(learner.sample_batch, coded_buffer(6, 3, 4), future_of(6, 3), 4, 2, 0)   # fails fast
     success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, sample_batch=learner.sample_batch)
     gradelib.expect_learns("sample_batch", success, gradelib.THRESHOLD["room"])

@@ -117,6 +117,7 @@ def check_gumbel_distribution(fn, tau, seed):
 @pytest.mark.grades("gumbel_softmax", points=1)
 @pytest.mark.learning
 def test_gumbel_plugged_into_training_still_learns(learner):
+    gumbel_draws(learner.gumbel_softmax, LOGITS, 1.0, 2, 0, rows=2)   # fails fast
     with gradelib.Patched([(icrl, "gumbel_softmax", learner.gumbel_softmax)]):  # discrete_head calls it
         success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0)
     gradelib.expect_learns("gumbel_softmax", success, gradelib.THRESHOLD["room"])
@@ -244,6 +245,7 @@ def check_head_distribution(fn, tau, seed):
 @pytest.mark.grades("discrete_head", points=1)
 @pytest.mark.learning
 def test_head_plugged_into_training_still_learns(learner):
+    head_draws(learner.discrete_head, "relaxed", 1.0, 2, 0, rows=2)   # fails fast
     success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, head=learner.discrete_head)
     gradelib.expect_learns("discrete_head", success, gradelib.THRESHOLD["room"])
 
@@ -312,5 +314,7 @@ def test_actor_gradient_reaches_the_actor_through_the_soft_action(learner):
 @pytest.mark.grades("actor_loss", points=1)
 @pytest.mark.learning
 def test_actor_loss_plugged_into_training_still_learns(learner):
+    params, batch, key = actor_setup(0, 0.0)                           # fails fast
+    learner_actor(learner.actor_loss)(params["actor"], params, key, batch, config(), PLAIN.discrete_head)
     success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, actor_loss=learner.actor_loss)
     gradelib.expect_learns("actor_loss", success, gradelib.THRESHOLD["room"])

@@ -29,11 +29,12 @@ def grade(impl, tmp_path, *args, env=None):
     report = tmp_path / "results.json"
     cmd = [sys.executable, "-m", "pytest", str(HERE), "-q", "-p", "no:cacheprovider", "-o", "addopts=",
            "--results-json", str(report), *args] + (["--impl", str(impl)] if impl else [])
-    run = subprocess.run(cmd, cwd=gradelib.ROOT, capture_output=True, text=True, timeout=900,
+    run = subprocess.run(cmd, cwd=gradelib.ROOT, capture_output=True, text=True, timeout=3000,
                          env={**os.environ, **(env or {})})
     return run, json.loads(report.read_text()) if report.exists() else None
 
 
+@pytest.mark.timeout(3600)    # the grader's own watchdog limits every test it runs
 def test_shipped_exercises_are_unsolved(tmp_path):
     run, report = grade("exercises", tmp_path)
     assert report is not None, f"no JSON report was written:\n{run.stdout[-3000:]}"
@@ -46,6 +47,7 @@ def test_shipped_exercises_are_unsolved(tmp_path):
         assert f"{exercise}: 0/" in run.stdout, run.stdout[-2000:]
 
 
+@pytest.mark.timeout(3600)
 @pytest.mark.parametrize("exercise", list(gradelib.EXERCISES))
 def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path):
     mutants = [m for m in MUTANTS if m.exercise == exercise]
@@ -78,6 +80,7 @@ def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path
     print("\n" + "\n".join(lines))
 
 
+@pytest.mark.timeout(3600)
 def test_broken_submissions_cost_only_their_own_points(tmp_path):
     run, report = grade(None, tmp_path, "-k", "shape", "--grading-timeout", "40",
                         env={"MINICRL_IMPL": str(FIXTURES / "broken")})
