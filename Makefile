@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed-stamp
 # Headless and CPU-only, so the same commands work on a laptop, a server and CI.
 RUN    := MPLBACKEND=Agg JAX_PLATFORMS=cpu
 
-.PHONY: install demo test lab bench clean
+.PHONY: install demo test lab bench figures clean
 
 install: $(STAMP)
 
@@ -28,6 +28,9 @@ lab: $(STAMP)
 
 bench: $(STAMP)
 	$(RUN) $(PY) benchmarks/grid.py
+
+figures: $(STAMP)
+	$(RUN) $(PY) benchmarks/figures.py --out docs/front.png
 
 clean:
 	rm -rf runs .pytest_cache
