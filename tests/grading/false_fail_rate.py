@@ -30,13 +30,14 @@ def main():
     parser.add_argument("--impl", default="solutions")
     parser.add_argument("--seeds", type=int, default=200)
     parser.add_argument("--learning", action="store_true")
+    parser.add_argument("--only", nargs="*", help="with --learning: these checks only, in this order")
     args = parser.parse_args()
     impl = gradelib.resolve_impl(args.impl)
     ex02, ex04 = module(HERE / "test_ex02_relabeling.py"), module(HERE / "test_ex04_soft_actions.py")
     sol02 = gradelib.load_learner(impl / "ex02_relabeling.py", "ex02_relabeling")
     sol04 = gradelib.load_learner(impl / "ex04_soft_actions.py", "ex04_soft_actions")
     if args.learning:
-        return learning(impl)
+        return learning(impl, args.only)
     checks = [(f"sample_future_indices, gamma {g}", lambda s, g=g: ex02.check_truncated_geometric(
                   sol02.sample_future_indices, g, s)) for g in (0.3, 0.5, 0.9, 0.99)]
     checks += [(f"sample_batch, {w}", lambda s, w=w: ex02.check_uniform_batch(sol02.sample_batch, w, s))
@@ -58,7 +59,7 @@ def main():
         print(f"false fails: {failures}/{args.seeds}  {name}  ({time.perf_counter() - start:.0f} s)", flush=True)
 
 
-def learning(impl):
+def learning(impl, only=None):
     """Every plug-in learning check, solution plugged in, seeds 0..4."""
     import numpy as np
     from minicrl import icrl
@@ -76,8 +77,8 @@ def learning(impl):
         "discrete_head": lambda s: gradelib.train_and_evaluate(room, s, head=ex04.discrete_head)[0],
         "actor_loss": lambda s: gradelib.train_and_evaluate(room, s, actor_loss=ex04.actor_loss)[0],
         "make_rendezvous_goal": lambda s: hall(ex03.make_rendezvous_goal, s),
-        "untrained (room, 0 epochs of learning)": lambda s: untrained(room, s),
-        "env's own 1-bit goal (hall)": lambda s: hall(None, s),
+        "untrained": lambda s: untrained(room, s),
+        "1-bit-goal": lambda s: hall(None, s),
     }
 
     def swap(name, fn, seed):
@@ -96,10 +97,11 @@ def learning(impl):
                                   gradelib.tiny_config())
         return icrl.evaluate(params, env, jax.random.PRNGKey(seed + 1), gradelib.tiny_config(), num_envs=128)
 
-    for name, run in runs.items():
+    for name in only or runs:
+        run = runs[name]
         start = time.perf_counter()
         values = [run(seed) for seed in range(5)]
-        threshold = gradelib.THRESHOLD["hall" if "goal" in name else "room"]
+        threshold = gradelib.THRESHOLD["hall" if "goal" in name else "room"]   # 1-bit-goal: hall too
         print(f"{name}: success {', '.join(f'{v:.2f}' for v in values)} (min {min(values):.2f}, "
               f"threshold {threshold}) {time.perf_counter() - start:.0f} s", flush=True)
 
