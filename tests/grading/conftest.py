@@ -255,9 +255,8 @@ def pytest_runtest_makereport(item, call):
                   seconds=round(time.perf_counter() - item._grading_start, 1), **describe(item))
     elif exercise_of(item) and call.when == "call":
         info = describe_parent(item)
-        GRADES[item.nodeid] = (info, report.passed, "" if report.passed else str(
-            getattr(report.longrepr, "reprcrash", None) and report.longrepr.reprcrash.message
-            or report.longrepr))
+        GRADES[item.nodeid] = (info, report.passed, "" if report.passed else
+                               getattr(item, "_grading_message", None) or str(report.longrepr))
 
 
 TRACER_ERRORS = ("ConcretizationTypeError", "TracerBoolConversionError", "TracerArrayConversionError",
@@ -323,6 +322,7 @@ def pytest_pyfunc_call(pyfuncitem):
     if result is None:
         pytest.fail("the grader lost this test's result (the child never reported it)", pytrace=False)
     if not result["passed"]:
+        pyfuncitem._grading_message = result["message"]
         pytest.fail(result["message"], pytrace=False)
     return True
 
@@ -374,9 +374,14 @@ def pytest_terminal_summary(terminalreporter, config):
     missed = [r for r in rows if r["score"] < r["points"]]
     if missed:
         write("")
-        write("what to fix first (one message per test; run pytest with -k NAME to see them all):")
-        for r in missed[:12]:
-            write(f"  {r['function']} / {r['test']}: {r['messages'][0][:600]}")
+        write("what to fix first (the first message of each failed test, repeats left out):")
+        shown = set()
+        for r in missed:
+            message = r["messages"][0]
+            body = message.split(" ", 1)[-1] if message.startswith("[") else message
+            if body not in shown and len(shown) < 12:
+                shown.add(body)
+                write(f"  {r['function']} / {r['test']}: {message[:600]}")
     path = option(config, "results_json")
     if path:
         report = {"score": total, "max_score": maximum,
