@@ -70,7 +70,8 @@ def test_gumbel_shapes(learner):
 def test_gumbel_hard_is_the_one_hot_of_the_soft_argmax(learner, tau):
     hard, soft = gumbel_draws(learner.gumbel_softmax, LOGITS, tau, 4, SEED, rows=16)
     inputs = f" (logits {show(LOGITS)}, tau {tau})"
-    expect(np.all((hard == 0) | (hard == 1)) and np.all(hard.sum(1) == 1),
+    near = lambda x, v: np.abs(x - v) < 1e-5     # straight-through arithmetic may round by an ulp
+    expect(np.all(near(hard, 0) | near(hard, 1)) and np.all(near(hard.sum(1), 1)),
            f"gumbel_softmax{inputs}: hard should be one-hot (its value), got rows like {show(hard[:2])}")
     expect(np.all(soft >= 0) and np.allclose(soft.sum(1), 1, atol=1e-5),
            f"gumbel_softmax{inputs}: soft should be a probability vector per row, got rows like {show(soft[:2])}")
