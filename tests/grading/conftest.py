@@ -17,6 +17,8 @@ import json
 import os
 import pathlib
 import sys
+import threading
+import time
 import traceback
 
 import pytest
@@ -60,10 +62,18 @@ def pytest_configure(config):
     if spec:
         CHILD = json.loads(pathlib.Path(spec).read_text())
         CHILD["file"] = open(CHILD["results"], "a", buffering=1)
+        threading.Thread(target=exit_with_parent, args=(os.getppid(),), daemon=True).start()
     elif not is_grading_run(config) or (impl_value(config) == "solutions" and not (gradelib.ROOT / "solutions").is_dir()):
         config._grading_impl = None     # not grading, or a student copy (make handout): make grade
     else:
         config._grading_impl = gradelib.resolve_impl(impl_value(config))
+
+
+def exit_with_parent(parent):
+    """A child whose grader died (killed, timed out) stops too, instead of running on."""
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
 
 
 def is_grading_run(config):
@@ -230,6 +240,7 @@ def describe(item):
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item):
     if CHILD is not None:
+        item._grading_start = time.perf_counter()
         event(event="start", **describe(item))
 
 
@@ -240,12 +251,12 @@ def pytest_runtest_makereport(item, call):
     if CHILD is not None:
         if call.when == "call" or (call.when == "setup" and report.failed):
             kind, message = ("pass", "") if report.passed else translate(call.excinfo, item)
-            event(event="result", passed=report.passed, kind=kind, message=message, **describe(item))
+            event(event="result", passed=report.passed, kind=kind, message=message,
+                  seconds=round(time.perf_counter() - item._grading_start, 1), **describe(item))
     elif exercise_of(item) and call.when == "call":
         info = describe_parent(item)
-        GRADES[item.nodeid] = (info, report.passed, "" if report.passed else str(
-            getattr(report.longrepr, "reprcrash", None) and report.longrepr.reprcrash.message
-            or report.longrepr))
+        GRADES[item.nodeid] = (info, report.passed, "" if report.passed else
+                               getattr(item, "_grading_message", None) or str(report.longrepr))
 
 
 TRACER_ERRORS = ("ConcretizationTypeError", "TracerBoolConversionError", "TracerArrayConversionError",
@@ -266,16 +277,16 @@ def translate(excinfo, item):
         return "error", str(e)
     name = type(e).__name__
     first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-    if name in TRACER_ERRORS:
-        return "error", (f"{function} must run under jax.jit, and it does not: it turned a traced "
-                         f"array into a Python value (an `if` or `while` on an array, float(x), "
-                         f"int(x), np.asarray(x), x.item()...). Use jnp.where, jnp.maximum or "
-                         f"jax.lax.cond instead. JAX said: {name}: {first[:300]}")
     graded = [f for f in traceback.extract_tb(e.__traceback__)
-              if "graded_" in f.filename or "/tests/grading/" not in f.filename and
+              if "/tests/grading/" not in f.filename and
               f.filename.endswith(tuple(f"{ex}.py" for ex in gradelib.EXERCISES))]
     where = f" at line {graded[-1].lineno} of {pathlib.Path(graded[-1].filename).name}: `{graded[-1].line}`" \
         if graded else ""
+    if name in TRACER_ERRORS:
+        return "error", (f"{function} must run under jax.jit, and it does not{where or ''}: it turns a "
+                         f"traced array into a Python value (an `if` or `while` on an array, float(x), "
+                         f"int(x), np.asarray(x), x.item()...). Use jnp.where, jnp.maximum or "
+                         f"jax.lax.cond instead. JAX said: {name}: {first[:200]}")
     return "error", f"{function} raised {name}: {first[:400]}{where}"
 
 
@@ -311,6 +322,7 @@ def pytest_pyfunc_call(pyfuncitem):
     if result is None:
         pytest.fail("the grader lost this test's result (the child never reported it)", pytrace=False)
     if not result["passed"]:
+        pyfuncitem._grading_message = result["message"]
         pytest.fail(result["message"], pytrace=False)
     return True
 
@@ -362,9 +374,14 @@ def pytest_terminal_summary(terminalreporter, config):
     missed = [r for r in rows if r["score"] < r["points"]]
     if missed:
         write("")
-        write("what to fix first (one message per test; run pytest with -k NAME to see them all):")
-        for r in missed[:12]:
-            write(f"  {r['function']} / {r['test']}: {r['messages'][0][:600]}")
+        write("what to fix first (the first message of each failed test, repeats left out):")
+        shown = set()
+        for r in missed:
+            message = r["messages"][0]
+            body = message.split(" ", 1)[-1] if message.startswith("[") else message
+            if body not in shown and len(shown) < 12:
+                shown.add(body)
+                write(f"  {r['function']} / {r['test']}: {message[:600]}")
     path = option(config, "results_json")
     if path:
         report = {"score": total, "max_score": maximum,

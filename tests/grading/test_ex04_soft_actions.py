@@ -70,7 +70,8 @@ def test_gumbel_shapes(learner):
 def test_gumbel_hard_is_the_one_hot_of_the_soft_argmax(learner, tau):
     hard, soft = gumbel_draws(learner.gumbel_softmax, LOGITS, tau, 4, SEED, rows=16)
     inputs = f" (logits {show(LOGITS)}, tau {tau})"
-    expect(np.all((hard == 0) | (hard == 1)) and np.all(hard.sum(1) == 1),
+    near = lambda x, v: np.abs(x - v) < 1e-5     # straight-through arithmetic may round by an ulp
+    expect(np.all(near(hard, 0) | near(hard, 1)) and np.all(near(hard.sum(1), 1)),
            f"gumbel_softmax{inputs}: hard should be one-hot (its value), got rows like {show(hard[:2])}")
     expect(np.all(soft >= 0) and np.allclose(soft.sum(1), 1, atol=1e-5),
            f"gumbel_softmax{inputs}: soft should be a probability vector per row, got rows like {show(soft[:2])}")
@@ -117,6 +118,7 @@ def check_gumbel_distribution(fn, tau, seed):
 @pytest.mark.grades("gumbel_softmax", points=1)
 @pytest.mark.learning
 def test_gumbel_plugged_into_training_still_learns(learner):
+    gumbel_draws(learner.gumbel_softmax, LOGITS, 1.0, 2, 0, rows=2)   # fails fast
     with gradelib.Patched([(icrl, "gumbel_softmax", learner.gumbel_softmax)]):  # discrete_head calls it
         success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0)
     gradelib.expect_learns("gumbel_softmax", success, gradelib.THRESHOLD["room"])
@@ -244,6 +246,7 @@ def check_head_distribution(fn, tau, seed):
 @pytest.mark.grades("discrete_head", points=1)
 @pytest.mark.learning
 def test_head_plugged_into_training_still_learns(learner):
+    head_draws(learner.discrete_head, "relaxed", 1.0, 2, 0, rows=2)   # fails fast
     success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, head=learner.discrete_head)
     gradelib.expect_learns("discrete_head", success, gradelib.THRESHOLD["room"])
 
@@ -312,5 +315,7 @@ def test_actor_gradient_reaches_the_actor_through_the_soft_action(learner):
 @pytest.mark.grades("actor_loss", points=1)
 @pytest.mark.learning
 def test_actor_loss_plugged_into_training_still_learns(learner):
+    params, batch, key = actor_setup(0, 0.0)                           # fails fast
+    learner_actor(learner.actor_loss)(params["actor"], params, key, batch, config(), PLAIN.discrete_head)
     success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, actor_loss=learner.actor_loss)
     gradelib.expect_learns("actor_loss", success, gradelib.THRESHOLD["room"])
