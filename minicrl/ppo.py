@@ -290,7 +290,8 @@ class Setup(NamedTuple):
 def acting_pieces(env) -> icrl.Pieces:
     """The parts of icrl.Pieces that acting and evaluation use; the losses' stay None."""
     head = categorical_head if env.action_spec.kind == "discrete" else gaussian_head
-    return icrl.Pieces(None, None, env.m_g, jnp.asarray(env.g_star, jnp.float32), head, None)
+    return icrl.Pieces(loss_fn=None, relabel=None, m_g=env.m_g, g_star=jnp.asarray(env.g_star, jnp.float32),
+                       head=head, target_entropy=None, sample_batch=None, actor_loss=None)
 
 
 def critic_input(envs: icrl.BatchedEnv, runner: icrl.Runner, algo):

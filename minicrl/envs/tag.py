@@ -165,7 +165,8 @@ class TagEnv:
         Space (for the benchmark; the same numpy code otherwise)."""
         from minicrl import icrl
         world = TagWorld(self, num_envs, one_space)
-        return icrl.BatchedEnv(world.reset, world.step, world.action_mask, is_jax=False)
+        return icrl.BatchedEnv(world.reset, world.step, world.action_mask, is_jax=False,
+                               world_state=self.world_state)
 
 
 class TagState(NamedTuple):
