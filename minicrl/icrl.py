@@ -511,17 +511,22 @@ def rollout_step(envs: BatchedEnv, params, config, pieces: Pieces, deterministic
     return Runner(env_state, jnp.asarray(obs), episode_id), (transition, done, jnp.asarray(info["success"]))
 
 
+def scan_or_loop(step, carry, keys, is_jax):
+    """lax.scan(step, carry, keys) for JAX envs; the same loop in Python for host envs,
+    whose env.step cannot be traced. Outputs are stacked along a leading time axis."""
+    if is_jax:
+        return jax.lax.scan(step, carry, keys)
+    outs = []
+    for k in keys:
+        carry, out = step(carry, k)
+        outs.append(out)
+    return carry, jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+
+
 def rollout(envs, params, config, pieces, deterministic, runner, key, length):
     """`length` steps: inside lax.scan for JAX envs, a Python loop for host envs."""
     step = lambda r, k: rollout_step(envs, params, config, pieces, deterministic, r, k)
-    keys = jax.random.split(key, length)
-    if envs.is_jax:
-        return jax.lax.scan(step, runner, keys)
-    outs = []
-    for k in keys:
-        runner, out = step(runner, k)
-        outs.append(out)
-    return runner, jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+    return scan_or_loop(step, runner, jax.random.split(key, length), envs.is_jax)
 
 
 def collect(envs, config, pieces, params, runner, buffer, key):

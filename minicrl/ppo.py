@@ -328,14 +328,7 @@ def rollout_step(envs: icrl.BatchedEnv, params, config: Config, setup: Setup, ru
 def rollout(envs, params, config, setup, runner, key):
     """unroll_length steps: inside lax.scan for JAX envs, a Python loop for host envs (as icrl.rollout)."""
     step = lambda r, k: rollout_step(envs, params, config, setup, r, k)
-    keys = jax.random.split(key, config.unroll_length)
-    if envs.is_jax:
-        return jax.lax.scan(step, runner, keys)
-    outs = []
-    for k in keys:
-        runner, out = step(runner, k)
-        outs.append(out)
-    return runner, jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
+    return icrl.scan_or_loop(step, runner, jax.random.split(key, config.unroll_length), envs.is_jax)
 
 
 def collect(envs, config, setup, params, runner, key):
