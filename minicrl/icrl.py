@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 from functools import partial
 import math
+import string
 import time
 from typing import Any, Callable, NamedTuple
 
@@ -699,12 +700,17 @@ def check_finite(info, epoch):
             f"observations and goals for nan, or raise logsumexp_penalty")
 
 
-def progress_line(row):
+PROGRESS = "critic loss {critic_loss:.3f} acc {critic_accuracy:.2f} | entropy {entropy:.2f} alpha {alpha:.3f}"
+
+
+def progress_line(row, tail=PROGRESS):
+    """One line per evaluation: epoch, steps, speed and success, then the algorithm's own `tail`
+    (a format string over the row's metrics; a metric not measured yet shows nan)."""
     get = lambda k: row.get(k, math.nan)
+    names = [name for _, name, _, _ in string.Formatter().parse(tail) if name]
     return (f"epoch {int(row['epoch']):4d} | env steps {int(row['env_steps']):8d} | "
             f"{row['env_steps'] / row['wall_time']:7.0f} steps/s | eval success {get('eval_success'):.2f} | "
-            f"train success {get('train_success'):.2f} | critic loss {get('critic_loss'):.3f} "
-            f"acc {get('critic_accuracy'):.2f} | entropy {get('entropy'):.2f} alpha {get('alpha'):.3f}")
+            f"train success {get('train_success'):.2f} | " + tail.format(**{n: get(n) for n in names}))
 
 
 # ----------------------------------------------------------------------------------------

@@ -415,7 +415,7 @@ def run_epochs(run: Run, key, config: Config):
                "wall_time": time.perf_counter() - start}
         rows.append({k: np.asarray(v) for k, v in row.items()})
         if config.verbose and report:
-            print(progress_line({k: np.mean(v) for k, v in rows[-1].items()}), flush=True)
+            print(icrl.progress_line({k: np.mean(v) for k, v in rows[-1].items()}, PROGRESS), flush=True)
         if last:
             return state.params, rows
 
@@ -462,9 +462,4 @@ def evaluate(params, env, key, config: Config = Config(), num_envs=None):
     return float(icrl.make_evaluate(env, config, acting_pieces(env), num_envs or config.eval_envs)(params, key))
 
 
-def progress_line(row):
-    get = lambda k: row.get(k, math.nan)
-    return (f"epoch {int(row['epoch']):4d} | env steps {int(row['env_steps']):8d} | "
-            f"{row['env_steps'] / row['wall_time']:7.0f} steps/s | eval success {get('eval_success'):.2f} | "
-            f"train success {get('train_success'):.2f} | value loss {get('value_loss'):.4f} | "
-            f"entropy {get('entropy'):.2f} | approx kl {get('approx_kl'):.4f}")
+PROGRESS = "value loss {value_loss:.4f} | entropy {entropy:.2f} | approx kl {approx_kl:.4f}"  # icrl.progress_line's tail
