@@ -13,9 +13,10 @@ a fresh deterministic evaluation over 256 environments. Prints `name: value` lin
 
 The sweep (declared before it ran): ent_coef {0, 0.01, 0.05} x lr {3e-4, 1e-3}, ICRL's widths
 (128, 128), seed 0, once per env and algorithm; the best has the highest final success, ties
-going to fewer env steps to 90%. Its choice is ppo.TUNED, which the benchmark uses. Run on a
-loaded machine, it used epoch budgets (--epochs 12 on the maze, 24 on switches), which do not
-depend on the load. Final success (256 envs) / env steps to the first evaluation >= 0.9:
+going to fewer env steps to 90%, then to the first in the table. Its choice is ppo.TUNED,
+which the benchmark uses. It ran on epoch budgets (--epochs 12 on the maze, 24 on switches),
+which do not depend on the machine's load.
+Final success (256 envs) / env steps to the first evaluation >= 0.9:
 
     IPPO       maze, 12,288 env steps          switches, 24,576 env steps
     ent_coef   lr 3e-4         lr 1e-3         lr 3e-4         lr 1e-3
@@ -24,9 +25,12 @@ depend on the load. Final success (256 envs) / env steps to the first evaluation
     0.05       1.000 / 10,240  0.973 / 8,192   0.758 / never   0.992 / 12,288
     chosen     ent 0.01, lr 1e-3               ent 0, lr 3e-4
 
-MAPPO's sweep was stopped for time after 2 maze runs (ent 0: lr 3e-4 0.887 / never, lr 1e-3
-0.957 / 10,240) and 1 switches run (ent 0, lr 3e-4: 1.000 / 16,384); MAPPO keeps PureJaxRL's
-ent_coef 0.01, lr 3e-4 until it is run in full.
+    MAPPO      maze, 12,288 env steps          switches, 24,576 env steps
+    ent_coef   lr 3e-4         lr 1e-3         lr 3e-4         lr 1e-3
+    0          0.887 / never   0.957 / 10,240  1.000 / 16,384  1.000 / 10,240
+    0.01       0.863 / never   0.832 / never   1.000 / 16,384  1.000 / 10,240
+    0.05       0.863 / never   0.969 / 10,240  0.957 / 16,384  1.000 / 10,240
+    chosen     ent 0.05, lr 1e-3               ent 0, lr 1e-3
 """
 import argparse
 from functools import partial

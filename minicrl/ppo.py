@@ -67,13 +67,13 @@ class Config:
 
 
 # The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
-# {3e-4, 1e-3}, one seed, once per env and algorithm) chose IPPO's; the table is in its
-# docstring. MAPPO's sweep is unfinished: it keeps PureJaxRL's defaults.
+# {3e-4, 1e-3}, one seed, once per env and algorithm) chose these; the tables are in its
+# docstring.
 TUNED = {
     ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 1e-3},
-    ("grid:maze", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("grid:maze", "mappo"): {"ent_coef": 0.05, "lr": 1e-3},
     ("grid:switches", "ippo"): {"ent_coef": 0.0, "lr": 3e-4},
-    ("grid:switches", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("grid:switches", "mappo"): {"ent_coef": 0.0, "lr": 1e-3},
 }
 
 
