@@ -20,8 +20,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(RUN) $(PY) -m minicrl demo --out runs/demo
 
+# Two pytest-xdist workers: most of the suite's time is XLA compiling, on one thread each.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(RUN) MINICRL_FAST=1 $(PY) -m pytest -q
+	$(RUN) MINICRL_FAST=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 lab: $(STAMP)
 	$(VENV)/bin/jupyter lab notebooks
@@ -50,6 +53,6 @@ grade: $(STAMP)
 # A student copy: everything but the answers (solutions/, the grader's correct and mutated fixtures).
 handout:
 	rm -rf $(HANDOUT) && mkdir -p $(HANDOUT)
-	git ls-files -co --exclude-standard | grep -vE '^(solutions/|tests/grading/(fixtures/|mutants\.py|test_grader\.py|false_fail_rate\.py))' \
+	git ls-files -co --exclude-standard | grep -vE '^(solutions/|tests/test_grader\.py|tests/grading/(fixtures/|mutants\.py|false_fail_rate\.py))' \
 		| tar -cf - -T - | tar -xf - -C $(HANDOUT)
 	@echo "student copy in $(HANDOUT)/ (no solutions/): cd $(HANDOUT) && make workspace && make grade"

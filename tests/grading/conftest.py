@@ -6,7 +6,7 @@
     pytest tests/grading --results-json r.json writes the grade in the Gradescope format
 
 The test files are ordinary pytest files. In this (parent) process their tests are not run:
-the first test of each exercise file starts a child pytest on that file (gradelib.run_exercise)
+each exercise file gets a child pytest (gradelib.run_exercise; one per core runs at a time)
 that imports the graded file and runs its tests, and each test here reports the child's result.
 So a hang, a crash or an import error costs that exercise's points, never the grade.
 """
@@ -28,8 +28,8 @@ import gradelib  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 CHILD = None          # the child's spec (a dict) when this process is a child
-RESULTS = {}          # parent: nodeid -> child result; test file -> whether its child ran
-GRADES = {}           # parent: nodeid -> (item info, passed, message) for the summary
+RESULTS = {}          # parent: test file -> (done, {nodeid: child result}), see start_child
+GRADES = {}           # parent (or xdist controller): nodeid -> grade of one test, for the summary
 
 
 def pytest_addoption(parser):
@@ -80,14 +80,6 @@ def is_grading_run(config):
     return any(pathlib.Path(a.split("::")[0]).resolve().is_relative_to(HERE) or
                HERE.is_relative_to(pathlib.Path(a.split("::")[0]).resolve())
                for a in (config.args or ["."]))
-
-
-def pytest_ignore_collect(collection_path, config):
-    # The grader's own tests (mutants, alternatives, stubs) belong to the solutions run only:
-    # a learner's `make grade` grades the learner, nothing else.
-    if collection_path.name == "test_grader.py":
-        return CHILD is not None or impl_value(config) != "solutions" or None
-    return None
 
 
 def exercise_of(item):
@@ -205,6 +197,9 @@ def pytest_collection_modifyitems(config, items):
         for item in items:     # the child's watchdog times these out, not pytest-timeout
             if exercise_of(item):
                 item.add_marker(pytest.mark.timeout(0))
+                # one child per exercise file: under pytest-xdist (make test's -n 2) the file's
+                # tests stay together on one worker (--dist loadgroup)
+                item.add_marker(pytest.mark.xdist_group(exercise_of(item)))
                 if config._grading_impl is None:
                     item.add_marker(pytest.mark.skip(reason="no solutions/ in a student copy: grade your "
                                                             "work with `make grade`"))
@@ -254,9 +249,17 @@ def pytest_runtest_makereport(item, call):
             event(event="result", passed=report.passed, kind=kind, message=message,
                   seconds=round(time.perf_counter() - item._grading_start, 1), **describe(item))
     elif exercise_of(item) and call.when == "call":
-        info = describe_parent(item)
-        GRADES[item.nodeid] = (info, report.passed, "" if report.passed else
-                               getattr(item, "_grading_message", None) or str(report.longrepr))
+        # The grade travels on the report, so that it reaches the summary whichever process
+        # ran the test (pytest-xdist runs tests in workers and reports them to a controller).
+        message = "" if report.passed else getattr(item, "_grading_message", None) or str(report.longrepr)
+        report.user_properties.append(("grading", {**describe_parent(item), "passed": report.passed,
+                                                   "message": message, "label": item.name[len(item.originalname):]}))
+
+
+def pytest_runtest_logreport(report):
+    for name, value in report.user_properties:
+        if name == "grading":
+            GRADES[report.nodeid] = value
 
 
 TRACER_ERRORS = ("ConcretizationTypeError", "TracerBoolConversionError", "TracerArrayConversionError",
@@ -302,23 +305,48 @@ def describe_parent(item):
 def pytest_collection_finish(session):
     if CHILD is None:
         session.config._grading_items = [i for i in session.items if exercise_of(i)]
+        if session.config._grading_impl is not None and not os.environ.get("PYTEST_XDIST_WORKER"):
+            # all files' children start now, one per core; an xdist worker starts only the
+            # files that it is sent, at their first test
+            for test_file in dict.fromkeys(str(i.fspath) for i in session.config._grading_items):
+                start_child(session.config, test_file)
+
+
+SLOTS = threading.Semaphore(os.cpu_count() or 1)    # children that run at once, one per core
+
+
+def start_child(config, test_file):
+    """Start the child of one exercise file, once, in a daemon thread (so that a grader that is
+    stopped stops its children too). RESULTS[test_file] = (done event, {nodeid: result})."""
+    if test_file in RESULTS:
+        return
+    done, results = threading.Event(), {}
+    impl, limit = config._grading_impl, option(config, "grading_timeout", 300.0)
+    mine = [i.nodeid for i in config._grading_items if str(i.fspath) == test_file]
+
+    def run():
+        with SLOTS:
+            try:
+                results.update(gradelib.run_exercise(
+                    test_file, [{"name": impl.name, "dir": str(impl), "functions": None}], nodeids=mine,
+                    test_limit=limit, learning_limit=3 * limit))
+            except Exception as error:      # the grader's own failure: every test of the file says so
+                results["<start-up>"] = {"passed": False, "message": f"the grader failed: {error!r}"}
+            finally:
+                done.set()
+    RESULTS[test_file] = done, results
+    threading.Thread(target=run, daemon=True).start()
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_pyfunc_call(pyfuncitem):
     if CHILD is not None or not exercise_of(pyfuncitem):
         return None
-    config = pyfuncitem.config
     test_file = str(pyfuncitem.fspath)
-    if test_file not in RESULTS:
-        impl = config._grading_impl
-        mine = [i.nodeid for i in config._grading_items if str(i.fspath) == test_file]
-        limit = option(config, "grading_timeout", 300.0)
-        RESULTS[test_file] = {}    # set first: whatever happens, one child per file
-        RESULTS[test_file] = gradelib.run_exercise(
-            test_file, [{"name": impl.name, "dir": str(impl), "functions": None}], nodeids=mine,
-            test_limit=limit, learning_limit=3 * limit)
-    result = RESULTS[test_file].get(pyfuncitem.nodeid) or RESULTS[test_file].get("<start-up>")
+    start_child(pyfuncitem.config, test_file)
+    done, results = RESULTS[test_file]
+    done.wait()
+    result = results.get(pyfuncitem.nodeid) or results.get("<start-up>")
     if result is None:
         pytest.fail("the grader lost this test's result (the child never reported it)", pytrace=False)
     if not result["passed"]:
@@ -334,17 +362,15 @@ def fmt(x):
 def grade_table(config):
     """Per test function: points scored (a parametrized test's points are split over its cases)."""
     rows = {}
-    for item in getattr(config, "_grading_items", []):
-        if item.nodeid not in GRADES:
-            continue
-        info, passed, message = GRADES[item.nodeid]
-        key = (info["exercise"], info["function"], info["test"])
-        row = rows.setdefault(key, {"cases": 0, "passed": 0, "messages": [], **info})
+    for nodeid in sorted(GRADES, key=lambda n: list(gradelib.EXERCISES).index(GRADES[n]["exercise"])):
+        grade = GRADES[nodeid]
+        info = {k: grade[k] for k in ("exercise", "function", "points", "test", "learning")}
+        row = rows.setdefault((info["exercise"], info["function"], info["test"]),
+                              {"cases": 0, "passed": 0, "messages": [], **info})
         row["cases"] += 1
-        row["passed"] += passed
-        if not passed:
-            label = item.name[len(info["test"]):] or ""
-            row["messages"].append(f"{label} {message}".strip())
+        row["passed"] += grade["passed"]
+        if not grade["passed"]:
+            row["messages"].append(f"{grade['label']} {grade['message']}".strip())
     for row in rows.values():
         row["score"] = round(row["points"] * row["passed"] / row["cases"], 2)
     return list(rows.values())

@@ -1,8 +1,8 @@
 """Plausible wrong answers, written as one edit each of a solution file (a "mutant").
 
 Each must pass the shape checks, run without an error, and still fail at least one grading
-test (test_grader.py::test_mutants_are_caught). `subtle` marks the mistakes that give
-almost-right numbers.
+test (tests/test_grader.py::test_alternatives_score_full_marks_and_mutants_are_caught).
+`subtle` marks the mistakes that give almost-right numbers.
 """
 import pathlib
 from typing import NamedTuple

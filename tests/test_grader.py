@@ -1,4 +1,4 @@
-"""Tests of the grader itself (run with the solutions only, never in a learner's `make grade`).
+"""Tests of the grader in tests/grading (make test runs them; a learner's `make grade` does not).
 
 - the shipped stubs fail every grading test, naming NotImplementedError, and the JSON report
   reads back with score 0;
@@ -16,10 +16,11 @@ import sys
 
 import pytest
 
-import gradelib
-from mutants import MUTANTS, write_mutant
+HERE = pathlib.Path(__file__).parent / "grading"     # the grader: its conftest, tests and fixtures
+sys.path.insert(0, str(HERE))
+import gradelib  # noqa: E402
+from mutants import MUTANTS, write_mutant  # noqa: E402
 
-HERE = pathlib.Path(__file__).parent
 FIXTURES = HERE / "fixtures"
 ALTERNATIVES = ["alt_a", "alt_b", "alt_c"]
 
@@ -82,7 +83,7 @@ def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path
 
 @pytest.mark.timeout(3600)
 def test_broken_submissions_cost_only_their_own_points(tmp_path):
-    run, report = grade(None, tmp_path, "-k", "shape", "--grading-timeout", "40",
+    run, report = grade(None, tmp_path, "-k", "shape", "--grading-timeout", "15",
                         env={"MINICRL_IMPL": str(FIXTURES / "broken")})
     assert report is not None, f"no report after a hang and a crash:\n{run.stdout[-3000:]}"
     outputs = {t["name"]: t["output"] for t in report["tests"]}
