@@ -16,10 +16,31 @@ In the grid worlds agent i observes [own cell one-hot (H*W), the other agents' c
 agent index (N)]; env.shape = (H, W), env.num_cells = H*W, env.targets (k, 2) row/column of
 each target, env.cell_index(pos) the flat index of (row, column). m_g must be a pure JAX
 function (it runs under jax.jit and jax.vmap), returning floats.
-(The goal maps of Tag and SMAX-lite join this file with their environments.)
+
+The goal maps of Tag and SMAX-lite take the joint observation alone: everything they need
+follows from obs.shape, which jit keeps static (N = obs.shape[0] agents).
+  3. tag_goal(obs) for Tag (minicrl/envs/tag.py, notebook 05): the distance from the closest
+     predator THAT SEES the prey to the prey, centre to centre (not squared), shape (1,);
+     UNSEEN_DISTANCE (5.0, from minicrl.envs.tag) when no predator sees it; g* = 0.
+     Predator i observes [own position (2), own velocity (2), each other predator: relative
+     position (2), seen (1), the prey: relative position (2), velocity (2), seen (1), each
+     obstacle: relative position (2), seen (1)], so the prey's block starts at column
+     4 + 3 (N - 1). Beyond the view radius an entity reads as zeros with seen = 0: a zero
+     relative position does NOT mean "in contact".
+  4. smax_goal(obs) for SMAX-lite (minicrl/envs/smax.py, notebook 06): each ally's own goal,
+     shape (N, 1): the enemies' remaining health fractions AS THAT ALLY OBSERVES THEM,
+     averaged over the E enemies. A seen enemy counts its observed health, an unseen living
+     one full health (1.0), a known-dead one 0; g* = 0 (at a win every ally's goal is 0).
+     Ally i observes [UNIT_FEATURES = 13 features of every other unit, the N - 1 other allies
+     first, then the E enemies (feature 0: health fraction; all 13 are zero unless the unit
+     is alive and in sight), OWN_FEATURES = 10 own features, E known-dead bits (1.0: that
+     enemy is dead)], so E = (obs_dim - 10 - 13 (N - 1)) // 14.
 Grade with:  make grade
 """
 import jax.numpy as jnp
+
+from minicrl.envs.smax import OWN_FEATURES, UNIT_FEATURES
+from minicrl.envs.tag import UNSEEN_DISTANCE
 
 
 def make_rendezvous_goal(env):
@@ -35,3 +56,20 @@ def make_switch_goal(env):
     raise NotImplementedError(
         "make_switch_goal: sum the agents' own one-hot cells obs[:, :env.num_cells] over agents, "
         "pick the target cells env.cell_index(env.targets), and turn 'at least one agent' into 1.0")
+
+
+def tag_goal(obs):
+    """Tag's m_g. obs: joint observation (N, obs_dim) of the N predators -> (1,) float; g* = 0."""
+    raise NotImplementedError(
+        "tag_goal: the prey's block starts at p = 4 + 3 * (obs.shape[0] - 1); take each predator's "
+        "distance jnp.linalg.norm(obs[:, p:p + 2], axis=-1) where its seen bit obs[:, p + 4] is 1, "
+        "UNSEEN_DISTANCE where it is 0, and keep the smallest as a (1,) array")
+
+
+def smax_goal(obs):
+    """SMAX-lite's m_g. obs: joint observation (N, obs_dim) of the N allies -> (N, 1) float in
+    [0, 1], one goal per ally; g* = 0."""
+    raise NotImplementedError(
+        "smax_goal: the enemies' 13-feature blocks start at column 13 * (N - 1), their health is "
+        "feature 0 of each block (0 when unseen), and the last E columns are the known-dead bits; "
+        "combine them with jnp.where into (N, E) remaining healths, then average over enemies")

@@ -3,9 +3,13 @@
 A goal map turns the joint observation of all agents, obs (N, obs_dim), into the achieved
 goal g; the commanded goal g* says which g counts as success. In the grid worlds agent i
 observes [own cell one-hot (H*W), the other agents' cells (H*W), agent index (N)].
-(The goal maps of Tag and SMAX-lite join this file with their environments.)
+The goal maps of Tag and SMAX-lite take the joint observation alone: the layout follows
+from obs.shape (static under jit), so one function serves every variant and scenario.
 """
 import jax.numpy as jnp
+
+from minicrl.envs.smax import OWN_FEATURES, UNIT_FEATURES
+from minicrl.envs.tag import UNSEEN_DISTANCE
 
 
 def _cells(env, obs):
@@ -49,3 +53,38 @@ def make_switch_goal(env):
         return (agents_per_cell[target_cells] > 0).astype(jnp.float32)
 
     return m_g, jnp.ones(len(target_cells))
+
+
+def tag_goal(obs):
+    """Tag's goal map: how close the team has got to the prey, as far as the team can see.
+    obs: joint observation (N, obs_dim) of the N predators -> (1,); g* = 0 (a contact).
+
+    Each predator that sees the prey knows its own distance to it; a predator that does not
+    see it knows nothing (its relative position reads 0, which is NOT a contact), so it
+    offers UNSEEN_DISTANCE, farther than any seen distance. The team's goal is the best
+    offer. It shrinks smoothly as a predator closes in, so the achieved goals of a batch are
+    spread out (good negatives for InfoNCE), and it reaches g* only at a tag.
+    """
+    prey = 4 + 3 * (obs.shape[0] - 1)             # own pos, vel (4), then 3 per other predator
+    rel_x, rel_y, seen = obs[:, prey], obs[:, prey + 1], obs[:, prey + 4]     # each (N,)
+    offers = jnp.where(seen == 1.0, jnp.hypot(rel_x, rel_y), UNSEEN_DISTANCE)
+    return jnp.min(offers)[None]
+
+
+def smax_goal(obs):
+    """SMAX-lite's goal map: the enemy health each ally believes is left.
+    obs: joint observation (N, obs_dim) of the N allies -> (N, 1) in [0, 1]; g* = 0 (a win).
+
+    An ally reads each enemy's health fraction from that enemy's block; it is 0 both for a
+    dead enemy and for one out of sight, and the known-dead bits tell the two apart. Out of
+    sight, an enemy is assumed untouched (1.0), as in the paper's code: a goal that counted
+    unseen enemies as dead would reach g* by running away.
+    """
+    N, obs_dim = obs.shape
+    E = (obs_dim - OWN_FEATURES - UNIT_FEATURES * (N - 1)) // (UNIT_FEATURES + 1)
+    first = UNIT_FEATURES * (N - 1)                            # the other allies come first
+    enemies = obs[:, first: first + UNIT_FEATURES * E].reshape(N, E, UNIT_FEATURES)
+    health = enemies[:, :, 0]                                  # (N, E), 0 when unseen or dead
+    known_dead = obs[:, obs_dim - E:] == 1.0                   # (N, E)
+    believed = jnp.where(known_dead, 0.0, jnp.where(health > 0, health, 1.0))
+    return jnp.mean(believed, axis=1, keepdims=True)

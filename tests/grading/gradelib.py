@@ -28,7 +28,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 EXERCISES = {
     "ex01_infonce": ("energy", "infonce_loss"),
     "ex02_relabeling": ("sample_future_indices", "sample_batch"),
-    "ex03_goal_maps": ("make_rendezvous_goal", "make_switch_goal"),
+    "ex03_goal_maps": ("make_rendezvous_goal", "make_switch_goal", "tag_goal", "smax_goal"),
     "ex04_soft_actions": ("gumbel_softmax", "discrete_head", "actor_loss"),
 }
 FUNCTION_TO_EXERCISE = {f: ex for ex, fs in EXERCISES.items() for f in fs}
@@ -57,10 +57,18 @@ def resolve_impl(value):
 def oracle():
     """The oracle's own functions, captured before anything is patched."""
     from minicrl import icrl
-    from minicrl.envs.grid import GridEnv
     fns = {name: getattr(icrl, name) for ex, names in EXERCISES.items() for name in names
            if hasattr(icrl, name)}
-    return SimpleNamespace(**fns, grid_m_g=GridEnv.m_g)
+    goal_maps = {f"{kind}_m_g": cls.m_g for kind, cls in goal_map_owners().items()}
+    return SimpleNamespace(**fns, **goal_maps)
+
+
+def goal_map_owners():
+    """The env classes whose own m_g answers an exercise-03 function: {kind: class}."""
+    from minicrl.envs.grid import GridEnv
+    from minicrl.envs.smax import SmaxEnv
+    from minicrl.envs.tag import TagEnv
+    return {"grid": GridEnv, "tag": TagEnv, "smax": SmaxEnv}
 
 
 def jitted_oracle():
@@ -91,9 +99,9 @@ def raiser(function, what):
 def oracle_targets(function):
     """(object, attribute) pairs that must refuse while `function` is graded."""
     from minicrl import icrl
-    from minicrl.envs.grid import GridEnv
     if FUNCTION_TO_EXERCISE[function] == "ex03_goal_maps":
-        return [(GridEnv, "m_g", "the env's own goal map (GridEnv.m_g)")]
+        owner = goal_map_owners()[{"tag_goal": "tag", "smax_goal": "smax"}.get(function, "grid")]
+        return [(owner, "m_g", f"the env's own goal map ({owner.__name__}.m_g)")]
     return [(icrl, function, f"minicrl.icrl.{function}")]
 
 
