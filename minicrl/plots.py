@@ -134,6 +134,8 @@ def animate_tag(env, states, path=None, fps=10, max_frames=100, size=200):
     anim = animation.FuncAnimation(fig, frame, frames=len(shown), interval=1000 * every // fps, blit=False)
     if path is not None:
         anim.save(path, writer=animation.PillowWriter(fps=max(1, fps // every)))
+    plt.close(fig)
+    return anim
 
 
 # ---- SMAX-lite battles ----------------------------------------------------------------------
