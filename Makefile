@@ -20,11 +20,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(RUN) $(PY) -m minicrl demo --out runs/demo
 
-# Two pytest-xdist workers: most of the suite's time is XLA compiling, on one thread each.
+# Most of the suite's time is XLA compiling small programs, on one thread: so two pytest-xdist
+# workers, and XLA's optimisation passes off (they cost more than they save here; the values
+# are the same to float rounding). Benchmarks and notebooks opened by hand run fully optimised.
 TEST_WORKERS ?= 2
 
 test: $(STAMP)
-	$(RUN) MINICRL_FAST=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+	$(RUN) MINICRL_FAST=1 JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 lab: $(STAMP)
 	$(VENV)/bin/jupyter lab notebooks

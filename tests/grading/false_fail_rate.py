@@ -9,6 +9,7 @@ seeds and prints each final success beside the grader's threshold.
 """
 import argparse
 import importlib.util
+import os
 import pathlib
 import sys
 import time
@@ -16,6 +17,9 @@ import time
 HERE = pathlib.Path(__file__).parent
 sys.path.insert(0, str(HERE))
 import gradelib  # noqa: E402
+
+for name, value in gradelib.CHILD_ENV.items():     # the grader's own setting, set before jax loads
+    os.environ.setdefault(name, value)
 
 
 def module(path):

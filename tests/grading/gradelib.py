@@ -324,6 +324,12 @@ class Child(subprocess.Popen):
         self.wait()
 
 
+# The graded functions are small and each test compiles them anew: XLA's optimisation passes
+# would cost more than they save (about 40% of the grader's CPU time). The values are the same
+# to float rounding, and the learning checks' thresholds were measured with this setting.
+CHILD_ENV = {"JAX_DISABLE_MOST_OPTIMIZATIONS": "1"}
+
+
 def run_exercise(test_file, impls, nodeids=None, test_limit=300.0, learning_limit=900.0,
                  skip_learning=False, log=None):
     """Run test_file's tests in child pytest processes; returns {nodeid: result dict}.
@@ -344,7 +350,8 @@ def run_exercise(test_file, impls, nodeids=None, test_limit=300.0, learning_limi
         spec_path = workdir / f"spec{attempt}.json"
         spec_path.write_text(json.dumps(spec))
         out_path, results_path = workdir / f"out{attempt}.txt", pathlib.Path(spec["results"])
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+        env = {**CHILD_ENV, **os.environ,
+               "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
         cmd = [sys.executable, "-m", "pytest", str(test_file), "-q", "-p", "no:cacheprovider",
                "--no-header", "-o", "addopts=", "--timeout=0", f"--grading-child={spec_path}"]
         collected, current, seen = None, None, 0
