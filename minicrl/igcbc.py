@@ -1,0 +1,79 @@
+"""IGCBC: independent goal-conditioned behaviour cloning, the paper's simplest alternative to ICRL.
+
+The same loop, data and relabeled goals as ICRL (`icrl.make_train`), with one piece
+swapped: the actor no longer maximises the critic, it imitates the action that was taken,
+given the goal that was reached later (hindsight: "what you did is how to reach where you
+got"). Plug it into the actor slot:
+
+    icrl.make_train(config, actor_loss=igcbc.bc_actor_loss)
+
+The critic and alpha are still trained by the loop (their losses do not depend on the
+actor) but the actor never reads them. The paper's comparison on 2s3z at 8M steps: ICRL
+0.82, IGCBC 0.38 win rate. A module of its own, not part of relabeling.py: relabeling
+decides *which* goal is the positive; this decides *what the actor learns from it*.
+
+What the buffer stores as the action (`icrl.Batch.action`) decides the likelihood:
+  - discrete actions: the critic's view of the sampled action. Under the default
+    critic_action="relaxed" that is the relaxed Gumbel-softmax sample, and the executed action
+    is exactly its argmax (`icrl.discrete_head`); under "onehot" it is the executed one-hot.
+    So the stored action's argmax *is* the executed action, and the likelihood is the
+    categorical one: cross-entropy of the (masked) logits against that one-hot. Fitting the
+    soft vector itself would clone the Gumbel noise, not the choice. Under "softmax" the
+    buffer holds the policy's probabilities, from which the executed action cannot be
+    recovered: that raises an error.
+  - continuous actions: the executed a = tanh(u) itself; its log-density under the
+    tanh-squashed Gaussian is log N(atanh a; mean, std) - sum log(1 - a^2).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from minicrl import icrl
+
+
+def discrete_log_likelihood(logits, stored_action, mask):
+    """log pi(a | o, g) of the executed actions. logits: (B, n), stored_action: (B, n) soft or
+    one-hot (its argmax is the executed action), mask: (B, n) or (B, 0) -> (B,)."""
+    log_pi = jax.nn.log_softmax(icrl.mask_logits(logits, mask), axis=-1)
+    taken = jax.nn.one_hot(jnp.argmax(stored_action, axis=-1), logits.shape[-1])
+    return (taken * log_pi).sum(-1)
+
+
+def tanh_gaussian_log_likelihood(out, stored_action):
+    """log-density of the executed a = tanh(u) under the actor's tanh-squashed Gaussian.
+    out: (B, 2 dim) mean and log std (as `icrl.tanh_gaussian_head` reads them), stored_action:
+    (B, dim) in (-1, 1) -> (B,). Actions are clipped inside (-1, 1) so that atanh stays finite."""
+    mean, log_std = jnp.split(out, 2, axis=-1)
+    log_std = jnp.clip(log_std, -5.0, 2.0)
+    a = jnp.clip(stored_action, -1.0 + 1e-6, 1.0 - 1e-6)
+    u = jnp.arctanh(a)
+    gauss = -0.5 * (((u - mean) / jnp.exp(log_std)) ** 2 + 2 * log_std + jnp.log(2 * jnp.pi))
+    return (gauss - jnp.log1p(-a**2)).sum(-1)
+
+
+def bc_actor_loss(actor_params, params, key, batch: icrl.Batch, config: icrl.Config, head):
+    """-mean_i log pi(a_i | o_i, g_i) over the relabeled batch -> (loss, entropy), scalars.
+
+    The signature of `icrl.actor_loss`, so it fills the same slot. key and the critic in
+    params are unused: no action is sampled and no critic is read. entropy (for the alpha
+    loss and the progress line) is the policy's: exact for discrete actions, that of the
+    Gaussian before the tanh for continuous ones.
+    """
+    out = icrl.mlp(actor_params, jnp.concatenate([batch.obs, batch.goal], axis=-1))   # (B, n) or (B, 2 dim)
+    action_dim = batch.action.shape[-1]
+    if out.shape[-1] == action_dim:                                                 # discrete
+        if config.critic_action == "softmax":
+            raise ValueError("bc_actor_loss needs the executed action, but with critic_action='softmax' "
+                             "the buffer stores the policy's probabilities; use 'relaxed' or 'onehot'")
+        logp = discrete_log_likelihood(out, batch.action, batch.mask)
+        log_pi = jax.nn.log_softmax(icrl.mask_logits(out, batch.mask), axis=-1)
+        entropy = -(jnp.exp(log_pi) * log_pi).sum(-1).mean()
+    elif out.shape[-1] == 2 * action_dim:                                           # continuous
+        logp = tanh_gaussian_log_likelihood(out, batch.action)
+        log_std = jnp.clip(jnp.split(out, 2, axis=-1)[1], -5.0, 2.0)
+        entropy = (log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e)).sum(-1).mean()
+    else:
+        raise ValueError(f"the actor outputs {out.shape[-1]} numbers for actions of size {action_dim}: "
+                         f"expected {action_dim} logits (discrete) or {2 * action_dim} (continuous)")
+    return -jnp.mean(logp), entropy
