@@ -16,8 +16,9 @@ run scored by the mean of its last 3 evaluations (stats.final_score):
     ablation_<study>_<env>_<variant>_final_mean, ..._final_std
     ablation_<study>_<env>_<variant>_prob_improvement, ..._lo, ..._hi
         P(default ICRL > variant) with its 95% bootstrap interval (stats.probability_of_improvement)
-A SMAX study counts only where default ICRL reaches a median final win rate >= 0.5; otherwise
-`ablation_<study>_<env>_status: inconclusive (...)` says why. Budgets are in epochs, so runs
+A study counts only where default ICRL reaches a median final win rate (success) >= 0.5;
+otherwise `ablation_<study>_<env>_status: inconclusive (...)` says why (the issue asks it of
+SMAX; the grid is held to it too). Budgets are in epochs, so runs
 repeat bit for bit on a CPU; one SMAX epoch = 64 envs x 25 steps (benchmarks/smax.py's ICRL_SMAX).
 
     python benchmarks/ablations.py                                  # everything, default budgets
@@ -44,7 +45,7 @@ DEFAULTS = {"goal": "health", "unit_types": "all", "relabel": "geometric", "lear
 VARIANTS = {"goal": ("health", "identity"), "unit_types": ("all", "teammates", "none"),
             "relabel": tuple(relabeling.VARIANTS), "learner": ("icrl", "igcbc")}
 LEARNERS = {"icrl": icrl.actor_loss, "igcbc": igcbc.bc_actor_loss}
-WIN_LEVEL = 0.5   # a SMAX study counts only where default ICRL's median final win reaches this
+WIN_LEVEL = 0.5   # a study counts only where default ICRL's median final success reaches this
 
 
 def label(env_name):
@@ -127,11 +128,14 @@ def study(name, env_name, args):
             print(f"{prefix}_prob_improvement: {p:.2f}")
             print(f"{prefix}_prob_improvement_lo: {lo:.2f}")
             print(f"{prefix}_prob_improvement_hi: {hi:.2f}", flush=True)
-    record["status"] = "ok"
+    # The issue's rule for SMAX, applied to the grid too: where the default has not learned
+    # the task, a variant that "does as well" has shown nothing.
     median = float(np.median(finals[DEFAULTS[name]]))
-    if env_name.startswith("smax:") and median < WIN_LEVEL:
-        record["status"] = (f"inconclusive (default ICRL's median final win rate {median:.2f} < {WIN_LEVEL} "
-                            f"after {args.smax_epochs} epochs: the budget is too small to tell variants apart)")
+    smax = env_name.startswith("smax:")
+    epochs, metric = (args.smax_epochs, "win rate") if smax else (args.grid_epochs, "success")
+    record["status"] = f"ok (default ICRL's median final {metric} {median:.2f})" if median >= WIN_LEVEL else (
+        f"inconclusive (default ICRL's median final {metric} {median:.2f} < {WIN_LEVEL} after {epochs} "
+        f"epochs: the budget is too small to tell variants apart)")
     print(f"ablation_{name}_{env_label}_status: {record['status']}", flush=True)
     return record
 
