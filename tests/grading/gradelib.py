@@ -28,7 +28,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 EXERCISES = {
     "ex01_infonce": ("energy", "infonce_loss"),
     "ex02_relabeling": ("sample_future_indices", "sample_batch"),
-    "ex03_goal_maps": ("make_rendezvous_goal", "make_switch_goal"),
+    "ex03_goal_maps": ("make_rendezvous_goal", "make_switch_goal", "tag_goal", "smax_goal"),
     "ex04_soft_actions": ("gumbel_softmax", "discrete_head", "actor_loss"),
 }
 FUNCTION_TO_EXERCISE = {f: ex for ex, fs in EXERCISES.items() for f in fs}
@@ -57,10 +57,18 @@ def resolve_impl(value):
 def oracle():
     """The oracle's own functions, captured before anything is patched."""
     from minicrl import icrl
-    from minicrl.envs.grid import GridEnv
     fns = {name: getattr(icrl, name) for ex, names in EXERCISES.items() for name in names
            if hasattr(icrl, name)}
-    return SimpleNamespace(**fns, grid_m_g=GridEnv.m_g)
+    goal_maps = {f"{kind}_m_g": cls.m_g for kind, cls in goal_map_owners().items()}
+    return SimpleNamespace(**fns, **goal_maps)
+
+
+def goal_map_owners():
+    """The env classes whose own m_g answers an exercise-03 function: {kind: class}."""
+    from minicrl.envs.grid import GridEnv
+    from minicrl.envs.smax import SmaxEnv
+    from minicrl.envs.tag import TagEnv
+    return {"grid": GridEnv, "tag": TagEnv, "smax": SmaxEnv}
 
 
 def jitted_oracle():
@@ -91,9 +99,9 @@ def raiser(function, what):
 def oracle_targets(function):
     """(object, attribute) pairs that must refuse while `function` is graded."""
     from minicrl import icrl
-    from minicrl.envs.grid import GridEnv
     if FUNCTION_TO_EXERCISE[function] == "ex03_goal_maps":
-        return [(GridEnv, "m_g", "the env's own goal map (GridEnv.m_g)")]
+        owner = goal_map_owners()[{"tag_goal": "tag", "smax_goal": "smax"}.get(function, "grid")]
+        return [(owner, "m_g", f"the env's own goal map ({owner.__name__}.m_g)")]
     return [(icrl, function, f"minicrl.icrl.{function}")]
 
 
@@ -316,6 +324,12 @@ class Child(subprocess.Popen):
         self.wait()
 
 
+# The graded functions are small and each test compiles them anew: XLA's optimisation passes
+# would cost more than they save (about 40% of the grader's CPU time). The values are the same
+# to float rounding, and the learning checks' thresholds were measured with this setting.
+CHILD_ENV = {"JAX_DISABLE_MOST_OPTIMIZATIONS": "1"}
+
+
 def run_exercise(test_file, impls, nodeids=None, test_limit=300.0, learning_limit=900.0,
                  skip_learning=False, log=None):
     """Run test_file's tests in child pytest processes; returns {nodeid: result dict}.
@@ -336,7 +350,8 @@ def run_exercise(test_file, impls, nodeids=None, test_limit=300.0, learning_limi
         spec_path = workdir / f"spec{attempt}.json"
         spec_path.write_text(json.dumps(spec))
         out_path, results_path = workdir / f"out{attempt}.txt", pathlib.Path(spec["results"])
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+        env = {**CHILD_ENV, **os.environ,
+               "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
         cmd = [sys.executable, "-m", "pytest", str(test_file), "-q", "-p", "no:cacheprovider",
                "--no-header", "-o", "addopts=", "--timeout=0", f"--grading-child={spec_path}"]
         collected, current, seen = None, None, 0

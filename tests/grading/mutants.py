@@ -1,8 +1,8 @@
 """Plausible wrong answers, written as one edit each of a solution file (a "mutant").
 
 Each must pass the shape checks, run without an error, and still fail at least one grading
-test (test_grader.py::test_mutants_are_caught). `subtle` marks the mistakes that give
-almost-right numbers.
+test (tests/test_grader.py::test_alternatives_score_full_marks_and_mutants_are_caught).
+`subtle` marks the mistakes that give almost-right numbers.
 """
 import pathlib
 from typing import NamedTuple
@@ -53,6 +53,24 @@ MUTANTS = [
     Mutant("switch goal: ignores where the other agents are (agent 0 only)", "ex03_goal_maps",
            "make_switch_goal", "agents_per_cell = obs[:, : env.num_cells].sum(axis=0)",
            "agents_per_cell = obs[0, : env.num_cells]"),
+    Mutant("tag goal: nearest predator whether or not it sees the prey (unseen reads as contact)",
+           "ex03_goal_maps", "tag_goal", "jnp.where(seen == 1.0, jnp.hypot(rel_x, rel_y), UNSEEN_DISTANCE)",
+           "jnp.hypot(rel_x, rel_y)"),
+    Mutant("tag goal: squared distance", "ex03_goal_maps", "tag_goal",
+           "jnp.hypot(rel_x, rel_y)", "rel_x**2 + rel_y**2", subtle=True),
+    Mutant("tag goal: predator 0's view only", "ex03_goal_maps", "tag_goal",
+           "return jnp.min(offers)[None]", "return offers[:1]"),
+    Mutant("smax goal: unseen enemies count as dead", "ex03_goal_maps", "smax_goal",
+           "jnp.where(health > 0, health, 1.0)", "health"),
+    Mutant("smax goal: ignores the known-dead bits (a dead enemy counts as unseen, full health)",
+           "ex03_goal_maps", "smax_goal", "known_dead = obs[:, obs_dim - E:] == 1.0",
+           "known_dead = jnp.zeros((N, E), bool)"),
+    Mutant("smax goal: as many enemies as allies", "ex03_goal_maps", "smax_goal",
+           "E = (obs_dim - OWN_FEATURES - UNIT_FEATURES * (N - 1)) // (UNIT_FEATURES + 1)", "E = N",
+           subtle=True),
+    Mutant("smax goal: the team's mean, the same goal for every ally", "ex03_goal_maps", "smax_goal",
+           "return jnp.mean(believed, axis=1, keepdims=True)",
+           "return jnp.broadcast_to(jnp.mean(believed), (N, 1))"),
     Mutant("gumbel: no straight-through gradient (hard is a constant)", "ex04_soft_actions", "gumbel_softmax",
            "hard = soft + jax.lax.stop_gradient(one_hot - soft)", "hard = one_hot"),
     Mutant("gumbel: tau divides the logits only, not the noise", "ex04_soft_actions", "gumbel_softmax",
