@@ -50,7 +50,7 @@ workspace:
 
 grade: $(STAMP)
 	@test -d $(WORKSPACE) || { echo "no $(WORKSPACE)/ yet: run 'make workspace' first"; exit 1; }
-	$(RUN) $(PY) -m pytest tests/grading -q --impl $(WORKSPACE) --results-json $(WORKSPACE)/results.json
+	$(RUN) $(PY) -m pytest tests/grading -q --tb=no -rN --impl $(WORKSPACE) --results-json $(WORKSPACE)/results.json
 
 # A student copy: everything but the answers (solutions/, the grader's correct and mutated fixtures).
 handout:

@@ -16,8 +16,11 @@ def test_notebook_runs(path, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     # The kernel imports this checkout's minicrl, whatever else is installed.
     pythonpath = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+    # Fast mode's tiny runs are mostly XLA compiling: its optimisation passes cost more than
+    # they save there (make test sets the same for the whole suite).
+    optimisations = os.environ.get("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
     for name, value in {"MINICRL_FAST": "1", "MPLBACKEND": "Agg", "JAX_PLATFORMS": "cpu",
-                        "PYTHONPATH": pythonpath}.items():
+                        "JAX_DISABLE_MOST_OPTIMIZATIONS": optimisations, "PYTHONPATH": pythonpath}.items():
         monkeypatch.setenv(name, value)
     notebook = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",

@@ -398,6 +398,13 @@ def pytest_terminal_summary(terminalreporter, config):
         write(f"{exercise}: {fmt(got)}/{fmt(top)}   ({', '.join(parts)})")
     write(f"total: {fmt(total)}/{fmt(maximum)}")
     missed = [r for r in rows if r["score"] < r["points"]]
+    # A stub not yet filled in is one line, so that the wrong answers are not lost among them
+    unstarted = [r for r in missed if all("NotImplementedError" in m for m in r["messages"])]
+    missed = [r for r in missed if r not in unstarted]
+    if unstarted:
+        write("")
+        write("not started yet (the stub raises NotImplementedError): "
+              + ", ".join(dict.fromkeys(r["function"] for r in unstarted)))
     if missed:
         write("")
         write("what to fix first (the first message of each failed test, repeats left out):")

@@ -192,8 +192,9 @@ def expect_close(name, got, expected, inputs="", rtol=1e-4, atol=1e-5, mistakes=
     if bad.any():
         where = tuple(int(i[0]) for i in np.nonzero(bad)) if got.ndim else ()
         at = f" (first mismatch at index {where}: {got[where]:.6g} vs {expected[where]:.6g})" if where else ""
-        fail(f"{name}{inputs}: expected {show(expected)}, got {show(got)}{at}."
-             + diagnosis(got, mistakes or {}, rtol, atol))
+        # a recognised mistake is named first: the summary shows only a message's beginning
+        fail(f"{name}{inputs}:{diagnosis(got, mistakes or {}, rtol, atol)} "
+             f"Expected {show(expected)}, got {show(got)}{at}.")
 
 
 def chi2_pvalue(counts, probs):
