@@ -197,11 +197,11 @@ def evaluations(metrics):
     return [(t, v) for t, v in zip(metrics["wall_time"], metrics["eval_success"]) if not math.isnan(v)]
 
 
-def learning(map_name, algos, seeds, budget, out):
+def learning(map_name, algos, seeds, budget, out, first_seed=0):
     curves = {}
     for algo in algos:
         runs = []
-        for seed in range(seeds[algo]):  # one after another, each with the whole budget
+        for seed in range(first_seed, first_seed + seeds[algo]):  # one after another, each with the whole budget
             metrics = (learning_icrl(map_name, seed, budget) if algo == "icrl"
                        else learning_baseline(map_name, algo, seed, budget))
             runs.append({"seed": seed, "wall_time": [t for t, _ in evaluations(metrics)],
@@ -241,6 +241,8 @@ def main():
     parser.add_argument("--algos", nargs="*", default=["icrl", "ippo", "mappo"])
     parser.add_argument("--icrl-seeds", type=int, default=2)
     parser.add_argument("--baseline-seeds", type=int, default=1)
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="seeds first-seed, first-seed + 1, ... (to split a run over processes)")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/results/smax.json"))
     args = parser.parse_args()
     for size in args.sizes:
@@ -266,7 +268,7 @@ def main():
     if args.learning:
         seeds = {algo: args.icrl_seeds if algo == "icrl" else args.baseline_seeds for algo in args.algos}
         for map_name in args.learning_maps:
-            learning(map_name, args.algos, seeds, args.budget, args.out)
+            learning(map_name, args.algos, seeds, args.budget, args.out, args.first_seed)
 
 
 if __name__ == "__main__":
