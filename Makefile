@@ -26,7 +26,7 @@ demo: $(STAMP)
 TEST_WORKERS ?= 2
 
 test: $(STAMP)
-	$(RUN) MINICRL_FAST=1 JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
+	$(RUN) MINICRL_FAST=1 JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 lab: $(STAMP)
 	$(VENV)/bin/jupyter lab notebooks
