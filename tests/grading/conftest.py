@@ -359,7 +359,7 @@ def fmt(x):
     return f"{x:g}" if abs(x - round(x)) < 1e-9 else f"{x:.2f}"
 
 
-def grade_table(config):
+def grade_table():
     """Per test function: points scored (a parametrized test's points are split over its cases)."""
     rows = {}
     for nodeid in sorted(GRADES, key=lambda n: list(gradelib.EXERCISES).index(GRADES[n]["exercise"])):
@@ -379,7 +379,7 @@ def grade_table(config):
 def pytest_terminal_summary(terminalreporter, config):
     if CHILD is not None or not GRADES:
         return
-    rows = grade_table(config)
+    rows = grade_table()
     impl = config._grading_impl
     write = terminalreporter.write_line
     terminalreporter.section(f"grade of {impl.relative_to(gradelib.ROOT) if impl.is_relative_to(gradelib.ROOT) else impl}")
