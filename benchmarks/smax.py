@@ -187,7 +187,8 @@ def learning_icrl(map_name, seed, budget):
 
 def learning_baseline(map_name, algo, seed, budget):
     from minicrl import ppo  # the baselines' module, from the baselines issue
-    config = ppo.Config(env=f"smax:{map_name}", seed=seed, max_seconds=budget, eval_envs=256)
+    config = ppo.Config(env=f"smax:{map_name}", seed=seed, num_epochs=1_000_000, max_seconds=budget,
+                        eval_envs=256)   # the budget, not ppo.Config's 300 epochs, ends the run
     _, metrics = ppo.make_train(config, algo=algo)(jax.random.PRNGKey(seed))
     return metrics
 
