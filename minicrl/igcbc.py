@@ -32,11 +32,10 @@ import jax.numpy as jnp
 from minicrl import icrl
 
 
-def discrete_log_likelihood(logits, stored_action, mask):
-    """log pi(a | o, g) of the executed actions. logits: (B, n), stored_action: (B, n) soft or
-    one-hot (its argmax is the executed action), mask: (B, n) or (B, 0) -> (B,)."""
-    log_pi = jax.nn.log_softmax(icrl.mask_logits(logits, mask), axis=-1)
-    taken = jax.nn.one_hot(jnp.argmax(stored_action, axis=-1), logits.shape[-1])
+def discrete_log_likelihood(log_pi, stored_action):
+    """log pi(a | o, g) of the executed actions. log_pi: (B, n) the policy's masked log
+    probabilities, stored_action: (B, n) soft or one-hot (its argmax is the executed action) -> (B,)."""
+    taken = jax.nn.one_hot(jnp.argmax(stored_action, axis=-1), log_pi.shape[-1])
     return (taken * log_pi).sum(-1)
 
 
@@ -66,8 +65,8 @@ def bc_actor_loss(actor_params, params, key, batch: icrl.Batch, config: icrl.Con
         if config.critic_action == "softmax":
             raise ValueError("bc_actor_loss needs the executed action, but with critic_action='softmax' "
                              "the buffer stores the policy's probabilities; use 'relaxed' or 'onehot'")
-        logp = discrete_log_likelihood(out, batch.action, batch.mask)
-        log_pi = jax.nn.log_softmax(icrl.mask_logits(out, batch.mask), axis=-1)
+        log_pi = jax.nn.log_softmax(icrl.mask_logits(out, batch.mask), axis=-1)   # once, for both
+        logp = discrete_log_likelihood(log_pi, batch.action)
         entropy = -(jnp.exp(log_pi) * log_pi).sum(-1).mean()
     elif out.shape[-1] == 2 * action_dim:                                           # continuous
         logp = tanh_gaussian_log_likelihood(out, batch.action)
