@@ -173,7 +173,7 @@ def expect_shape(name, value, shape, inputs=""):
 
 
 def diagnosis(got, candidates, rtol=1e-4, atol=1e-5):
-    """' It equals <what>.' when the wrong value matches a known mistake, else ''."""
+    """' Your value equals <what>.' when the wrong value matches a known mistake, else ''."""
     got = np.asarray(got, np.float64)
     for what, value in candidates.items():
         value = np.asarray(value, np.float64)
