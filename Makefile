@@ -20,13 +20,19 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(RUN) $(PY) -m minicrl demo --out runs/demo
 
-# Most of the suite's time is XLA compiling small programs, on one thread: so two pytest-xdist
-# workers, and XLA's optimisation passes off (they cost more than they save here; the values
-# are the same to float rounding). Benchmarks and notebooks opened by hand run fully optimised.
+# Most of the suite's time is XLA compiling small programs, on one thread. So: two pytest-xdist
+# workers; XLA's optimisation passes off and its faster-compiling elemental emitters on (the
+# grader's settings, tests/grading/gradelib.py CHILD_ENV: the values are the same to float
+# rounding); and one compilation cache per run, shared by workers, notebook kernels and grader
+# children, since many tests build the same training loop. Benchmarks and notebooks opened by
+# hand run fully optimised.
 TEST_WORKERS ?= 2
+TEST_XLA     := JAX_DISABLE_MOST_OPTIMIZATIONS=1 XLA_FLAGS=--xla_cpu_use_fusion_emitters=false \
+                JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.pytest_cache/xla JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2
 
 test: $(STAMP)
-	$(RUN) MINICRL_FAST=1 JAX_DISABLE_MOST_OPTIMIZATIONS=1 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
+	rm -rf .pytest_cache/xla
+	$(RUN) MINICRL_FAST=1 $(TEST_XLA) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 lab: $(STAMP)
 	$(VENV)/bin/jupyter lab notebooks

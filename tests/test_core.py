@@ -732,6 +732,9 @@ def test_grid_reset_and_step_under_jit_and_vmap(name):
         np.testing.assert_array_equal(np.asarray(st.t), np.where(done, 0, prev_t + 1),
                                       err_msg="t counts steps and restarts at 0 on done")
     assert moved_somewhere, "random actions never moved an agent"
+    types = lambda tree: jax.tree.map(lambda a: (a.shape, a.dtype, a.weak_type), tree)
+    assert types(st) == types(g.vreset(jax.random.split(jax.random.PRNGKey(0), E))[1]), \
+        "a step changed a state leaf's type: a jitted loop would compile twice"
     mask = np.asarray(jax.vmap(env.action_mask)(st))
     assert mask.shape == (E, N, len(MOVES))
     target = np.asarray(st.pos)[:, :, None, :] + MOVES[None, None]     # (E, N, 5, 2)

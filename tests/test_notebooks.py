@@ -3,10 +3,13 @@ and is committed without outputs."""
 import json
 import os
 import pathlib
+import sys
 
 import pytest
 
 ROOT = pathlib.Path(__file__).parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "grading"))
+from gradelib import CHILD_ENV  # noqa: E402  the grader's compile settings
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
@@ -16,11 +19,11 @@ def test_notebook_runs(path, monkeypatch):
     nbclient = pytest.importorskip("nbclient")
     # The kernel imports this checkout's minicrl, whatever else is installed.
     pythonpath = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
-    # Fast mode's tiny runs are mostly XLA compiling: its optimisation passes cost more than
-    # they save there (make test sets the same for the whole suite).
-    optimisations = os.environ.get("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+    # Fast mode's tiny runs are mostly XLA compiling: the grader's settings make that cheaper
+    # (make test sets the same for the whole suite). Settings already in the environment win.
+    compile_env = {name: os.environ.get(name, value) for name, value in CHILD_ENV.items()}
     for name, value in {"MINICRL_FAST": "1", "MPLBACKEND": "Agg", "JAX_PLATFORMS": "cpu",
-                        "JAX_DISABLE_MOST_OPTIMIZATIONS": optimisations, "PYTHONPATH": pythonpath}.items():
+                        **compile_env, "PYTHONPATH": pythonpath}.items():
         monkeypatch.setenv(name, value)
     notebook = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",

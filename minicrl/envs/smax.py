@@ -269,8 +269,8 @@ class SmaxEnv:
         state = SmaxState(
             x=x, y=y, health=jnp.asarray(self.stats["health"]), cooldown=jnp.zeros(U),
             last_move=jnp.zeros((U, 2)), last_attack=jnp.zeros(U, jnp.int32),
-            enemy_target=jnp.full(E, -1), enemy_home=MAP_SIZE - jnp.stack([x[N:], y[N:]], axis=1),
-            t=jnp.array(0), over=jnp.array(False), won=jnp.array(False))
+            enemy_target=jnp.full(E, -1, jnp.int32), enemy_home=MAP_SIZE - jnp.stack([x[N:], y[N:]], axis=1),
+            t=jnp.array(0, jnp.int32), over=jnp.array(False), won=jnp.array(False))
         return self.observe(state), state
 
     def step(self, key, state: SmaxState, actions):

@@ -325,10 +325,12 @@ class Child(subprocess.Popen):
         self.wait()
 
 
-# The graded functions are small and each test compiles them anew: XLA's optimisation passes
-# would cost more than they save (about 40% of the grader's CPU time). The values are the same
-# to float rounding, and the learning checks' thresholds were measured with this setting.
-CHILD_ENV = {"JAX_DISABLE_MOST_OPTIMIZATIONS": "1"}
+# The graded functions are small and each test compiles them anew, so XLA's compile time is
+# most of the grader's CPU time. Two settings cut it: no optimisation passes (about 40% less),
+# and XLA:CPU's older elemental emitters instead of its fusion emitters (compiles ~3x
+# faster, runs ~5% slower). The values are the same to float rounding, and the learning checks'
+# thresholds were measured with these settings. tests/test_notebooks.py and `make test` use them.
+CHILD_ENV = {"JAX_DISABLE_MOST_OPTIMIZATIONS": "1", "XLA_FLAGS": "--xla_cpu_use_fusion_emitters=false"}
 
 
 def run_exercise(test_file, impls, nodeids=None, test_limit=300.0, learning_limit=900.0,
