@@ -36,3 +36,14 @@ def test_notebook_is_committed_without_outputs(path):
     cells = json.loads(path.read_text())["cells"]
     dirty = [i for i, c in enumerate(cells) if c["cell_type"] == "code" and (c.get("outputs") or c.get("execution_count"))]
     assert not dirty, f"{path.name}: code cells {dirty} carry outputs; strip them (jupyter nbconvert --clear-output --inplace)"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_code_fits_a_laptop_window(path):
+    """JupyterLab shows about 100 columns of a code cell beside its file browser."""
+    limit = 99
+    cells = json.loads(path.read_text())["cells"]
+    long = [(i, len(line)) for i, c in enumerate(cells) if c["cell_type"] == "code"
+            for line in "".join(c["source"]).splitlines() if len(line) > limit]
+    assert not long, (f"{path.name}: code lines longer than {limit} characters, as (cell, length): {long}; "
+                      "reflow them to fit a laptop-width JupyterLab cell")
