@@ -700,17 +700,19 @@ def check_finite(info, epoch):
             f"observations and goals for nan, or raise logsumexp_penalty")
 
 
-PROGRESS = "critic loss {critic_loss:.3f} acc {critic_accuracy:.2f} | entropy {entropy:.2f} alpha {alpha:.3f}"
+PROGRESS = "critic {critic_loss:.2f} acc {critic_accuracy:.2f} | entropy {entropy:.2f} α {alpha:.3f}"
 
 
 def progress_line(row, tail=PROGRESS):
-    """One line per evaluation: epoch, steps, speed and success, then the algorithm's own `tail`
-    (a format string over the row's metrics; a metric not measured yet shows nan)."""
+    """One line per evaluation, short enough for a notebook's output area (~100 columns):
+    epoch, env steps and steps per second, the success rate of the deterministic evaluation
+    (eval) and of the training episodes (train), then the algorithm's own `tail` (a format
+    string over the row's metrics; a metric not measured yet shows nan)."""
     get = lambda k: row.get(k, math.nan)
     names = [name for _, name, _, _ in string.Formatter().parse(tail) if name]
-    return (f"epoch {int(row['epoch']):4d} | env steps {int(row['env_steps']):8d} | "
-            f"{row['env_steps'] / row['wall_time']:7.0f} steps/s | eval success {get('eval_success'):.2f} | "
-            f"train success {get('train_success'):.2f} | " + tail.format(**{n: get(n) for n in names}))
+    return (f"epoch {int(row['epoch']):4d} | {int(row['env_steps']):7d} steps "
+            f"{row['env_steps'] / row['wall_time']:5.0f}/s | eval {get('eval_success'):.2f} "
+            f"train {get('train_success'):.2f} | " + tail.format(**{n: get(n) for n in names}))
 
 
 # ----------------------------------------------------------------------------------------

@@ -7,9 +7,11 @@ import jax.numpy as jnp
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib import animation
+from matplotlib import animation, ticker
 
 from minicrl import icrl
+
+STEPS = ticker.EngFormatter(sep="")   # step counts as 40k, 1.5M: six-digit ticks run together
 
 
 def smooth(values, window=5):
@@ -33,10 +35,12 @@ def learning_curve(metrics, path=None, title="ICRL"):
     ax_s.plot(steps[shown], smooth(ev)[shown], color="tab:blue", label="eval, running mean")
     ax_s.plot(steps, metrics["train_success"], color="tab:orange", alpha=0.7, label="training episodes")
     ax_s.set(xlabel="environment steps", ylabel="success rate", ylim=(-0.02, 1.02), title=title)
+    ax_s.xaxis.set_major_formatter(STEPS)
     ax_s.legend(loc="lower right", fontsize=8)
     if "critic_loss" in metrics:
         ax_c.plot(steps, metrics["critic_loss"], color="tab:green", label="critic loss")
         ax_c.set(xlabel="environment steps", ylabel="InfoNCE loss", title="critic")
+        ax_c.xaxis.set_major_formatter(STEPS)
         twin = ax_c.twinx()
         twin.plot(steps, metrics["entropy"], color="tab:red", alpha=0.7, label="policy entropy")
         twin.set_ylabel("entropy (nats)")
@@ -61,6 +65,7 @@ def seed_bands(ax, metrics, key="eval_success", label=None, color=None):
     line, = ax.plot(steps[shown], mean, color=color, label=f"{label or key} ({n} seeds)")
     ax.fill_between(steps[shown], mean - std, mean + std, color=line.get_color(), alpha=0.2)
     ax.set(xlabel="environment steps", ylabel=key.replace("_", " "))
+    ax.xaxis.set_major_formatter(STEPS)
     return line
 
 

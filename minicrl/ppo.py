@@ -462,4 +462,4 @@ def evaluate(params, env, key, config: Config = Config(), num_envs=None):
     return float(icrl.make_evaluate(env, config, acting_pieces(env), num_envs or config.eval_envs)(params, key))
 
 
-PROGRESS = "value loss {value_loss:.4f} | entropy {entropy:.2f} | approx kl {approx_kl:.4f}"  # icrl.progress_line's tail
+PROGRESS = "value loss {value_loss:.4f} | entropy {entropy:.2f} | kl {approx_kl:.4f}"  # progress_line's tail
