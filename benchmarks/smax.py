@@ -171,11 +171,14 @@ def behaviour(engines, map_name, episodes, length=102):
 # the batch: with them, alpha steered the *mean* entropy to its target while living allies
 # stayed near uniform, and the best evaluation in 10 loaded minutes was 0.39 (0.74 without).
 # lr 1e-3 (not the paper's 3e-4) lets alpha fall within minutes: first wins after ~140k env
-# steps, last three evaluations 0.70, 0.79, 0.68 in the same budget.
+# steps, last three evaluations 0.70, 0.79, 0.68 in the same budget. target_entropy 0.5 nats
+# (the default is 0.5 ln 8 = 1.04): with it the stochastic training win rate no longer lags
+# the deterministic one by ~0.3, and one seed on one core ended at 0.85 (best 0.90) after 14
+# min, against 0.76-0.77 before (SPEC's prototype lessons name this knob).
 ICRL_SMAX = dict(
     num_envs=64, unroll_length=25, updates_per_epoch=40, batch_size=256, gamma=0.99,
     hidden=(256, 256), lr=1e-3, min_replay=50, max_replay=500, sample_rows="choice",
-    eval_envs=256, eval_every=10)
+    target_entropy=0.5, eval_envs=256, eval_every=10)
 
 
 def learning_icrl(map_name, seed, budget):
