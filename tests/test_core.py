@@ -18,6 +18,7 @@ import pytest
 from minicrl import icrl
 from minicrl.envs import ActionSpec, make_env
 from minicrl.envs.grid import MOVES, GridState
+from minicrl.envs.smax import SCENARIOS as SMAX_SCENARIOS
 
 
 # Jitted wrappers, built once: on CPU, op-by-op (eager) dispatch compiles every primitive for
@@ -732,15 +733,28 @@ def test_grid_reset_and_step_under_jit_and_vmap(name):
         np.testing.assert_array_equal(np.asarray(st.t), np.where(done, 0, prev_t + 1),
                                       err_msg="t counts steps and restarts at 0 on done")
     assert moved_somewhere, "random actions never moved an agent"
-    types = lambda tree: jax.tree.map(lambda a: (a.shape, a.dtype, a.weak_type), tree)
-    assert types(st) == types(g.vreset(jax.random.split(jax.random.PRNGKey(0), E))[1]), \
-        "a step changed a state leaf's type: a jitted loop would compile twice"
     mask = np.asarray(jax.vmap(env.action_mask)(st))
     assert mask.shape == (E, N, len(MOVES))
     target = np.asarray(st.pos)[:, :, None, :] + MOVES[None, None]     # (E, N, 5, 2)
     np.testing.assert_array_equal(mask, ~env.walls[target[..., 0], target[..., 1]],
                                   err_msg="exactly the moves into a wall are masked")
     assert mask[..., 0].all(), "staying is always allowed"
+
+
+JAX_ENV_NAMES = ENV_NAMES + [f"smax:{scenario}" for scenario in sorted(SMAX_SCENARIOS)]
+
+
+@pytest.mark.parametrize("name", JAX_ENV_NAMES)
+def test_a_step_keeps_every_state_leaf_type(name):
+    """Shape, dtype and weak type survive a step, so the loop's jitted collect compiles once
+    (SMAX-lite's reset once made two leaves weakly typed, and collect compiled twice)."""
+    env = make_env(name)
+    shapes = lambda f, *args: jax.eval_shape(jax.vmap(f), *args)      # traced, not compiled
+    types = lambda tree: jax.tree.map(lambda a: (a.shape, a.dtype, a.weak_type), tree)
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    _, state = shapes(env.reset, keys)
+    actions = jax.ShapeDtypeStruct((4, env.num_agents), jnp.int32)
+    assert types(shapes(env.step, keys, state, actions)[1]) == types(state)
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)
