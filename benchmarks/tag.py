@@ -18,6 +18,9 @@ episode; the return is MPE's (+10 per contact to each predator) summed over the 
 
     python benchmarks/tag.py                       # 10 min per learner and seed
     python benchmarks/tag.py --budget 120 --seeds 1 --skip-throughput
+    python benchmarks/tag.py --skip-throughput --variants tag6 --policies ippo   # one entry at a time
+A run replaces the (variant, policy) entries it trains in tag.json and keeps the others made
+with the same --budget, --seeds and --episodes.
 """
 import argparse
 import importlib.util
@@ -196,13 +199,25 @@ def evaluation_rows(metrics):
     return {k: np.asarray(metrics[k])[keep].tolist() for k in CURVES if k in metrics}
 
 
-def learning(budget, seeds, episodes, policies):
+def save(results, v, policy_name, runs):
+    """Write one (variant, policy) entry into RESULTS, keeping the file's other entries when
+    they were made with the same budget, seeds and episodes (and dropping them otherwise), so
+    that variants or policies can be run one at a time, or side by side in two processes."""
+    old = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
+    same = all(old.get(k) == results[k] for k in ("budget_s", "seeds", "episodes"))
+    merged = {**results, "variants": old["variants"] if same else {}}
+    merged["variants"].setdefault(v, {})[policy_name] = runs
+    RESULTS.parent.mkdir(exist_ok=True)
+    RESULTS.write_text(json.dumps(merged, indent=1))
+
+
+def learning(budget, seeds, episodes, policies, variants):
     if "ippo" in policies and importlib.util.find_spec("minicrl.ppo") is None:
         print("# ippo skipped: minicrl.ppo is not in this checkout")
         policies = [p for p in policies if p != "ippo"]
-    results = {"budget_s": budget, "seeds": seeds, "episodes": episodes, "variants": {}}
-    for v, name in VARIANTS.items():
-        env, out = make_env(name), {}
+    results = {"budget_s": budget, "seeds": seeds, "episodes": episodes}
+    for v in variants:
+        env, name = make_env(VARIANTS[v]), VARIANTS[v]
         for policy_name in policies:
             runs = []
             for seed in range(seeds):
@@ -213,12 +228,9 @@ def learning(budget, seeds, episodes, policies):
                 score = tag.evaluate_policy(env, policy, jax.random.PRNGKey(1000 + seed), episodes)
                 runs.append({"seed": seed, **{k: float(score[k]) for k in ("tags_per_episode", "episodes_with_tag", "return")},
                              "curve": evaluation_rows(metrics)})
-            out[policy_name] = runs
+            save(results, v, policy_name, runs)
             for k in ("tags_per_episode", "episodes_with_tag", "return"):
                 print(f"{v}_{policy_name}_{k}: {np.median([r[k] for r in runs]):.3f}", flush=True)
-        results["variants"][v] = out
-    RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=1))
     print(f"# per-seed curves written to {RESULTS}")
 
 
@@ -229,10 +241,11 @@ if __name__ == "__main__":
     parser.add_argument("--episodes", type=int, default=256, help="evaluation episodes per policy and seed")
     parser.add_argument("--policies", nargs="+", default=["random", "greedy", "icrl", "ippo"],
                         choices=["random", "greedy", "icrl", "ippo"])
+    parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--skip-learning", action="store_true")
     args = parser.parse_args()
     if not args.skip_throughput:
         throughput()
     if not args.skip_learning:
-        learning(args.budget, args.seeds, args.episodes, args.policies)
+        learning(args.budget, args.seeds, args.episodes, args.policies, args.variants)
