@@ -143,8 +143,8 @@ def gaussian_head(key, out, mask, config: Config, deterministic=False):
     The buffer keeps u: its Gaussian log-prob is exact, where tanh would need atanh of
     actions at the bounds (the clip is outside the policy, as in PureJaxRL and CleanRL).
     """
-    mean, log_std = jnp.split(out, 2, axis=-1)
-    u = mean if deterministic else mean + jnp.exp(jnp.clip(log_std, -5.0, 2.0)) * jax.random.normal(key, mean.shape)
+    mean, log_std = icrl.gaussian_params(out)
+    u = mean if deterministic else mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
     return icrl.ActorOut(jnp.clip(u, -1.0, 1.0), u, log_prob_entropy(out, u, mask, "continuous")[0])
 
 
@@ -157,10 +157,8 @@ def log_prob_entropy(out, action, mask, kind):
         log_p = jax.nn.log_softmax(icrl.mask_logits(out, mask), axis=-1)        # (B, n)
         taken = jnp.take_along_axis(log_p, action[:, None].astype(jnp.int32), axis=-1)[:, 0]
         return taken, -(jnp.exp(log_p) * log_p).sum(-1)      # masked: 0 * -1e9 = 0, no nan
-    mean, log_std = jnp.split(out, 2, axis=-1)
-    log_std = jnp.clip(log_std, -5.0, 2.0)
-    gauss = -0.5 * (((action - mean) / jnp.exp(log_std)) ** 2 + 2 * log_std + jnp.log(2 * jnp.pi))
-    return gauss.sum(-1), (log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e)).sum(-1)
+    mean, log_std = icrl.gaussian_params(out)
+    return icrl.gaussian_log_density(action, mean, log_std).sum(-1), icrl.gaussian_entropy(log_std)
 
 
 # ----------------------------------------------------------------------------------------
