@@ -15,6 +15,8 @@ the same wall-clock budget, then 256 evaluation episodes of the deterministic po
 and the greedy chaser are evaluated the same way. Median over seeds. Per-seed curves go to
 benchmarks/results/tag.json. Tags are predator-prey pairs in contact per step, summed over the
 episode; the return is MPE's (+10 per contact to each predator) summed over the predators.
+steps_with_tag counts the steps of an episode with at least one contact, however many
+predators touch the prey: the steps at which m_g reads a contact.
 
     python benchmarks/tag.py                       # 10 min per learner and seed
     python benchmarks/tag.py --budget 120 --seeds 1 --skip-throughput
@@ -188,6 +190,7 @@ def train_ippo(env, name, seed, budget):
 
 LEARNERS = {"icrl": train_icrl, "ippo": train_ippo}
 SCRIPTED = {"random": tag.random_policy, "greedy": tag.greedy_policy}
+SCORES = ("tags_per_episode", "episodes_with_tag", "return", "steps_with_tag")
 CURVES = ("epoch", "env_steps", "wall_time", "eval_success", "train_success")
 
 
@@ -226,10 +229,10 @@ def learning(budget, seeds, episodes, policies, variants):
                 else:
                     policy, metrics = LEARNERS[policy_name](env, name, seed, budget)
                 score = tag.evaluate_policy(env, policy, jax.random.PRNGKey(1000 + seed), episodes)
-                runs.append({"seed": seed, **{k: float(score[k]) for k in ("tags_per_episode", "episodes_with_tag", "return")},
+                runs.append({"seed": seed, **{k: float(score[k]) for k in SCORES},
                              "curve": evaluation_rows(metrics)})
             save(results, v, policy_name, runs)
-            for k in ("tags_per_episode", "episodes_with_tag", "return"):
+            for k in SCORES:
                 print(f"{v}_{policy_name}_{k}: {np.median([r[k] for r in runs]):.3f}", flush=True)
     print(f"# per-seed curves written to {RESULTS}")
 

@@ -111,6 +111,16 @@ def test_a_forced_contact_counts_one_tag_per_step():
     np.testing.assert_array_equal(info["tags"], [0, 0])
 
 
+def test_evaluation_counts_contact_steps_and_tags():
+    """Greedy on tag:3: a step with contact holds 1 to N tags, and a caught prey stays caught
+    for more than one step."""
+    env = make_env("tag:3")
+    s = tag.evaluate_policy(env, tag.greedy_policy(env), jax.random.PRNGKey(3), 32)
+    assert s["episodes_with_tag"] == np.mean(s["tags"] > 0)
+    assert s["steps_with_tag"] <= s["tags_per_episode"] <= env.num_predators * s["steps_with_tag"], s
+    assert s["episodes_with_tag"] < s["steps_with_tag"] <= env.episode_limit, s
+
+
 @pytest.mark.parametrize("name, predators", [("tag:3", 3), ("tag:6", 6), ("tag:tiny", 3)])
 def test_interface_shapes(name, predators):
     env = make_env(name)

@@ -452,17 +452,20 @@ def icrl_policy(params, env: TagEnv, config):
 
 def evaluate_policy(env: TagEnv, policy, key, num_envs=256):
     """One episode in each of `num_envs` arenas. -> dict: "tags" (E,) per episode,
-    "tags_per_episode", "episodes_with_tag" (fraction), "return" (mean MPE team return)."""
+    "tags_per_episode", "episodes_with_tag" (fraction), "return" (mean MPE team return), and
+    "steps_with_tag" (mean steps per episode with at least one contact: the steps at which m_g
+    reads a contact, however many predators touch the prey)."""
     envs = env.batched(num_envs)
     k_reset, key = jax.random.split(key)
     obs, state = envs.reset(k_reset)
-    tags = np.zeros(num_envs)
+    tags, contact_steps = np.zeros(num_envs), np.zeros(num_envs)
     for k in jax.random.split(key, env.episode_limit):
         k_act, k_env = jax.random.split(k)
         obs, state, _, info = envs.step(k_env, state, policy(k_act, obs))
         tags += info["tags"]
+        contact_steps += info["tags"] > 0
     return {"tags": tags, "tags_per_episode": tags.mean(), "episodes_with_tag": (tags > 0).mean(),
-            "return": 10.0 * env.num_predators * tags.mean()}
+            "return": 10.0 * env.num_predators * tags.mean(), "steps_with_tag": contact_steps.mean()}
 
 
 # ----------------------------------------------------------------------------------------
