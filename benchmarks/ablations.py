@@ -11,7 +11,8 @@ Studies (the default variant first; every other one is compared with it):
                 --grid and on each of --maps
     learner     "icrl" against "igcbc" (minicrl.igcbc.bc_actor_loss), on --grid and --maps
 
-For each study, env and variant, over --seeds seeds trained together (icrl.train_seeds), each
+For each study, env and variant, over --seeds seeds (the grid's trained together by
+icrl.train_seeds, SMAX-lite's one by one, which is faster there: train_one_by_one), each
 run scored by the mean of its last 3 evaluations (stats.final_score):
     ablation_<study>_<env>_<variant>_final_mean, ..._final_std
     ablation_<study>_<env>_<variant>_prob_improvement, ..._lo, ..._hi
@@ -59,6 +60,17 @@ def config_for(env_name, args):
     return icrl.Config(env=env_name, num_epochs=args.grid_epochs, verbose=args.verbose)
 
 
+def train_one_by_one(config, keys, env, **slots):
+    """What icrl.train_seeds returns, one seed after another: the same numbers (seed k is
+    make_train's run on keys[k], tests/test_seeds.py), and on SMAX-lite faster on a CPU. 4
+    seeds of 3m vmapped ran at 0.7x the env steps per second of one seed alone (one core
+    each, ICRL_SMAX), where on the grid they run at 1.6x."""
+    train = icrl.make_train(config, env, **slots)       # compiled once, for every seed
+    runs = [train(k) for k in keys]
+    params = jax.tree.map(lambda *x: np.stack(x), *[p for p, _ in runs])
+    return params, {k: np.stack([np.asarray(m[k]) for _, m in runs]) for k in runs[0][1]}
+
+
 RUNS = {}   # (env, setting) -> run: the default ICRL run of an env is shared by the studies on it
 
 
@@ -72,9 +84,10 @@ def run_variant(study, env_name, variant, args):
         env = make_env(env_name, **(dict(goal=setting["goal"], unit_types=setting["unit_types"]) if smax else {}))
         keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
         start = time.process_time()
-        params, metrics = icrl.train_seeds(config_for(env_name, args), keys, env,
-                                           relabel=relabeling.VARIANTS[setting["relabel"]],
-                                           actor_loss=LEARNERS[setting["learner"]])
+        train = train_one_by_one if smax and not args.seeds_together else icrl.train_seeds
+        params, metrics = train(config_for(env_name, args), keys, env,
+                                relabel=relabeling.VARIANTS[setting["relabel"]],
+                                actor_loss=LEARNERS[setting["learner"]])
         print(f"# trained {env_name} {setting if smax else {k: setting[k] for k in ('relabel', 'learner')}}: "
               f"{args.seeds} seeds, {time.process_time() - start:.0f} CPU s", flush=True)
         RUNS[key] = env, params, metrics
@@ -150,6 +163,8 @@ def main():
     parser.add_argument("--seeds", type=int, default=4)
     parser.add_argument("--grid-epochs", type=int, default=150, help="epochs of 1,024 env steps")
     parser.add_argument("--smax-epochs", type=int, default=600, help="epochs of 1,600 env steps")
+    parser.add_argument("--seeds-together", action="store_true",
+                        help="SMAX-lite seeds through icrl.train_seeds too (default: one by one)")
     parser.add_argument("--verbose", action="store_true", help="a progress line per evaluation")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/results/ablations.json"))
     args = parser.parse_args()
