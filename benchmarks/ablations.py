@@ -62,9 +62,9 @@ def config_for(env_name, args):
 
 def train_one_by_one(config, keys, env, **slots):
     """What icrl.train_seeds returns, one seed after another: the same numbers (seed k is
-    make_train's run on keys[k], tests/test_seeds.py), and on SMAX-lite faster on a CPU. 4
-    seeds of 3m vmapped ran at 0.7x the env steps per second of one seed alone (one core
-    each, ICRL_SMAX), where on the grid they run at 1.6x."""
+    make_train's run on keys[k], tests/test_seeds.py), and on SMAX-lite faster on a CPU: on
+    3m (ICRL_SMAX, one core) 4 seeds vmapped made 2,800 env steps per second in all, one seed
+    alone 3,550 (0.8x), where 4 grid seeds vmapped make 1.6x one seed's (benchmarks/seeds.py)."""
     train = icrl.make_train(config, env, **slots)       # compiled once, for every seed
     runs = [train(k) for k in keys]
     params = jax.tree.map(lambda *x: np.stack(x), *[p for p, _ in runs])
