@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import shlex
 import time
 import sys
 
@@ -174,7 +175,7 @@ def main():
             "relabel": ([args.grid] if args.grid else []) + [f"smax:{m}" for m in args.maps]}
     envs["learner"] = envs["relabel"]
     budget = {"seeds": args.seeds, "grid_epochs": args.grid_epochs, "smax_epochs": args.smax_epochs,
-              "command": " ".join(["python benchmarks/ablations.py", *sys.argv[1:]])}
+              "command": shlex.join(["python", "benchmarks/ablations.py", *sys.argv[1:]])}
     # Each study's record carries its budget, and a run updates only its own studies, so a
     # long benchmark can be run (and rerun) a study at a time into one file.
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
