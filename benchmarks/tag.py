@@ -205,7 +205,8 @@ def evaluation_rows(metrics):
 def save(results, v, policy_name, runs):
     """Write one (variant, policy) entry into RESULTS, keeping the file's other entries when
     they were made with the same budget, seeds and episodes (and dropping them otherwise), so
-    that variants or policies can be run one at a time, or side by side in two processes."""
+    that variants or policies can be run one at a time. Two processes that save at the same
+    moment can lose one entry: run them side by side in separate checkouts, then merge."""
     old = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     same = all(old.get(k) == results[k] for k in ("budget_s", "seeds", "episodes"))
     merged = {**results, "variants": old["variants"] if same else {}}
@@ -220,7 +221,8 @@ def learning(budget, seeds, episodes, policies, variants):
         policies = [p for p in policies if p != "ippo"]
     results = {"budget_s": budget, "seeds": seeds, "episodes": episodes}
     for v in variants:
-        env, name = make_env(VARIANTS[v]), VARIANTS[v]
+        name = VARIANTS[v]
+        env = make_env(name)
         for policy_name in policies:
             runs = []
             for seed in range(seeds):
