@@ -12,7 +12,10 @@ The greedy chaser's tags per episode in the one-Space and the gym-style env must
 
 Learning, for tag3 and tag6: ICRL and IPPO (sparse reward info["goal_reached"]) each train for
 the same wall-clock budget, then 256 evaluation episodes of the deterministic policy; random
-and the greedy chaser are evaluated the same way. Median over seeds. Per-seed curves go to
+and the greedy chaser are evaluated the same way. icrl_each is ICRL with another goal map,
+one goal per predator (TagEnv.predator_distances: each predator's own distance to the prey,
+whose minimum is m_g), commanded g* = 0 alike: "every predator in contact", where m_g asks
+only for "some predator in contact". Median over seeds. Per-seed curves go to
 benchmarks/results/tag.json. Tags are predator-prey pairs in contact per step, summed over the
 episode; the return is MPE's (+10 per contact to each predator) summed over the predators.
 steps_with_tag counts the steps of an episode with at least one contact, however many
@@ -170,10 +173,15 @@ def icrl_config(name, seed, budget):
                        max_seconds=budget, verbose=False)
 
 
-def train_icrl(env, name, seed, budget):
+def train_icrl(env, name, seed, budget, **overrides):
     config = icrl_config(name, seed, budget)
-    params, metrics = icrl.make_train(config, env)(jax.random.PRNGKey(seed))
+    params, metrics = icrl.make_train(config, env, **overrides)(jax.random.PRNGKey(seed))
     return tag.icrl_policy(params, env, config), metrics
+
+
+def train_icrl_each(env, name, seed, budget):
+    """ICRL with one goal per predator, its own distance to the prey (not the issue's m_g)."""
+    return train_icrl(env, name, seed, budget, m_g=env.predator_distances)
 
 
 def train_ippo(env, name, seed, budget):
@@ -188,7 +196,7 @@ def train_ippo(env, name, seed, budget):
     return policy, metrics
 
 
-LEARNERS = {"icrl": train_icrl, "ippo": train_ippo}
+LEARNERS = {"icrl": train_icrl, "icrl_each": train_icrl_each, "ippo": train_ippo}
 SCRIPTED = {"random": tag.random_policy, "greedy": tag.greedy_policy}
 SCORES = ("tags_per_episode", "episodes_with_tag", "return", "steps_with_tag")
 CURVES = ("epoch", "env_steps", "wall_time", "eval_success", "train_success")
@@ -244,8 +252,8 @@ if __name__ == "__main__":
     parser.add_argument("--budget", type=float, default=600.0, help="seconds of training per learner and seed")
     parser.add_argument("--seeds", type=int, default=2)
     parser.add_argument("--episodes", type=int, default=256, help="evaluation episodes per policy and seed")
-    parser.add_argument("--policies", nargs="+", default=["random", "greedy", "icrl", "ippo"],
-                        choices=["random", "greedy", "icrl", "ippo"])
+    parser.add_argument("--policies", nargs="+", default=[*SCRIPTED, *LEARNERS],
+                        choices=[*SCRIPTED, *LEARNERS])
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--skip-learning", action="store_true")

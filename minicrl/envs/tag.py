@@ -32,6 +32,8 @@ zero relative position never means "in contact".
 
 Goal map m_g: the centre-to-centre distance from the closest predator that sees the prey to
 the prey, or UNSEEN_DISTANCE when none sees it; goal_dim 1, the commanded goal g* = 0.
+`predator_distances` gives every predator's own distance, (N, 1): an alternative goal map
+with one goal per predator, which the benchmark compares (`icrl_each`).
 
 Tags. A tag is a predator-prey contact, seen by a pymunk collision callback
 (`space.on_collision`, pre_solve runs at every physics step while two shapes touch); a
@@ -135,9 +137,14 @@ class TagEnv:
     # ---- the goal map ----------------------------------------------------------------
     def m_g(self, obs):
         """Distance from the closest predator that sees the prey. obs: (N, obs_dim) -> (1,)."""
+        return self.predator_distances(obs).min(0)
+
+    def predator_distances(self, obs):
+        """Each predator's own distance to the prey, UNSEEN_DISTANCE where it does not see it.
+        obs: (N, obs_dim) -> (N, 1). m_g is their minimum; as a goal map of its own (one goal
+        per predator, benchmarks/tag.py's `icrl_each`) it asks every predator for a contact."""
         rel, seen = obs[:, self.prey_slot: self.prey_slot + 2], obs[:, self.prey_slot + 4]
-        dist = jnp.where(seen > 0.5, jnp.sqrt((rel**2).sum(-1)), UNSEEN_DISTANCE)
-        return dist.min(keepdims=True)
+        return jnp.where(seen > 0.5, jnp.sqrt((rel**2).sum(-1)), UNSEEN_DISTANCE)[:, None]
 
     def world_state(self, state: TagState):
         """MAPPO's critic input (E, N, 4 M + 1 + N): every body's arena position and velocity
