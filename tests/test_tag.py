@@ -85,6 +85,11 @@ def test_goal_map_on_hand_placed_states():
     several = hand_placed(env, [[0.0, 0.0], [0.3, 0.0], [-0.2, 0.1], [0.6, 0.8], *obstacles])[0]
     np.testing.assert_allclose(env.m_g(jnp.asarray(several)), [np.hypot(0.3, 0.8)], rtol=1e-5)
     assert env.m_g(jnp.asarray(several)).shape == (env.goal_dim,) == (1,)
+    # the per-predator alternative: every predator's own distance, unseen ones far away
+    np.testing.assert_allclose(env.predator_distances(jnp.asarray(several))[:, 0],
+                               [1.0, np.hypot(0.3, 0.8), np.hypot(0.8, 0.7)], rtol=1e-5)
+    np.testing.assert_allclose(env.predator_distances(jnp.asarray(one))[:, 0],
+                               [tag.UNSEEN_DISTANCE, tag.UNSEEN_DISTANCE, np.hypot(0.8, 0.4)], rtol=1e-5)
 
 
 def test_a_forced_contact_counts_one_tag_per_step():
