@@ -180,3 +180,19 @@ def test_icrl_learns_to_tag_without_reward():
         learned = tag.evaluate_policy(env, tag.icrl_policy(params, env, config), jax.random.PRNGKey(7), 256)
         print(f"seed {seed}: ICRL {learned['tags_per_episode']:.2f} tags per episode, random {random_tags:.3f}")
         assert learned["tags_per_episode"] >= 10 * random_tags, (seed, learned, random_tags)
+
+
+def test_one_goal_per_predator_reaches_the_buffer_per_agent():
+    """icrl.record with env.predator_distances stores each predator's own distance as its
+    achieved goal (what hindsight relabeling then hands that agent); the team's m_g gives
+    every predator the same goal, the minimum."""
+    env = make_env("tag:3")
+    obs = jnp.asarray(hand_placed(env, [[0.0, 0.0], [0.3, 0.0], [-0.2, 0.1], [0.6, 0.8],
+                                        [0.5, -0.6], [-0.5, 0.6]]))          # (1, N, obs_dim)
+    args = (obs, jnp.zeros((1, 3, 2)), jnp.zeros((1, 3, 0), bool), jnp.zeros(1, jnp.int32),
+            jnp.zeros(1, bool))
+    each = icrl.record(*args, m_g=env.predator_distances)[0].goal
+    team = icrl.record(*args, m_g=env.m_g)[0].goal
+    assert each.shape == team.shape == (1, 3, 1)
+    np.testing.assert_allclose(each[0, :, 0], [1.0, np.hypot(0.3, 0.8), np.hypot(0.8, 0.7)], rtol=1e-5)
+    np.testing.assert_allclose(team[0, :, 0], [np.hypot(0.3, 0.8)] * 3, rtol=1e-5)
