@@ -180,7 +180,7 @@ def train_icrl(env, name, seed, budget, **overrides):
 
 
 def train_icrl_each(env, name, seed, budget):
-    """ICRL with one goal per predator, its own distance to the prey (not the issue's m_g)."""
+    """ICRL with one goal per predator, its own distance to the prey (not the paper's team m_g)."""
     return train_icrl(env, name, seed, budget, m_g=env.predator_distances)
 
 
