@@ -75,6 +75,12 @@ def test_beyond_the_view_radius_is_masked_with_a_visibility_bit():
     assert touching[0, p + 4] == 1.0 and touching[0, p] == 0.0
 
 
+# predators at (0, 0), (0.3, 0), (-0.2, 0.1), the prey at (0.6, 0.8), two obstacles: every
+# predator sees the prey, at its own distance OWN_DISTANCES; the closest is predator 1
+SEEN_BY_ALL = [[0.0, 0.0], [0.3, 0.0], [-0.2, 0.1], [0.6, 0.8], [0.5, -0.6], [-0.5, 0.6]]
+OWN_DISTANCES = [1.0, np.hypot(0.3, 0.8), np.hypot(0.8, 0.7)]
+
+
 def test_goal_map_on_hand_placed_states():
     env = make_env("tag:3")
     obstacles = [[0.5, -0.6], [-0.5, 0.6]]
@@ -82,12 +88,12 @@ def test_goal_map_on_hand_placed_states():
     assert float(env.m_g(jnp.asarray(unseen))[0]) == tag.UNSEEN_DISTANCE
     one = hand_placed(env, [[-0.9, -0.9], [-0.8, -0.9], [0.1, 0.5], [0.9, 0.9], *obstacles])[0]
     np.testing.assert_allclose(env.m_g(jnp.asarray(one)), [np.hypot(0.8, 0.4)], rtol=1e-5)
-    several = hand_placed(env, [[0.0, 0.0], [0.3, 0.0], [-0.2, 0.1], [0.6, 0.8], *obstacles])[0]
+    several = hand_placed(env, SEEN_BY_ALL)[0]
     np.testing.assert_allclose(env.m_g(jnp.asarray(several)), [np.hypot(0.3, 0.8)], rtol=1e-5)
     assert env.m_g(jnp.asarray(several)).shape == (env.goal_dim,) == (1,)
     # the per-predator alternative: every predator's own distance, unseen ones far away
-    np.testing.assert_allclose(env.predator_distances(jnp.asarray(several))[:, 0],
-                               [1.0, np.hypot(0.3, 0.8), np.hypot(0.8, 0.7)], rtol=1e-5)
+    np.testing.assert_allclose(env.predator_distances(jnp.asarray(several))[:, 0], OWN_DISTANCES,
+                               rtol=1e-5)
     np.testing.assert_allclose(env.predator_distances(jnp.asarray(one))[:, 0],
                                [tag.UNSEEN_DISTANCE, tag.UNSEEN_DISTANCE, np.hypot(0.8, 0.4)], rtol=1e-5)
 
@@ -187,12 +193,11 @@ def test_one_goal_per_predator_reaches_the_buffer_per_agent():
     achieved goal (what hindsight relabeling then hands that agent); the team's m_g gives
     every predator the same goal, the minimum."""
     env = make_env("tag:3")
-    obs = jnp.asarray(hand_placed(env, [[0.0, 0.0], [0.3, 0.0], [-0.2, 0.1], [0.6, 0.8],
-                                        [0.5, -0.6], [-0.5, 0.6]]))          # (1, N, obs_dim)
+    obs = jnp.asarray(hand_placed(env, SEEN_BY_ALL))                         # (1, N, obs_dim)
     args = (obs, jnp.zeros((1, 3, 2)), jnp.zeros((1, 3, 0), bool), jnp.zeros(1, jnp.int32),
             jnp.zeros(1, bool))
     each = icrl.record(*args, m_g=env.predator_distances)[0].goal
     team = icrl.record(*args, m_g=env.m_g)[0].goal
     assert each.shape == team.shape == (1, 3, 1)
-    np.testing.assert_allclose(each[0, :, 0], [1.0, np.hypot(0.3, 0.8), np.hypot(0.8, 0.7)], rtol=1e-5)
-    np.testing.assert_allclose(team[0, :, 0], [np.hypot(0.3, 0.8)] * 3, rtol=1e-5)
+    np.testing.assert_allclose(each[0, :, 0], OWN_DISTANCES, rtol=1e-5)
+    np.testing.assert_allclose(team[0, :, 0], [min(OWN_DISTANCES)] * 3, rtol=1e-5)
