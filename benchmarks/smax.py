@@ -2,7 +2,20 @@
 and the sparse-reward baselines after a fixed CPU budget. Prints `name: value` lines.
 
     python benchmarks/smax.py                      # throughput and behaviour, 3m and 2s3z
-    python benchmarks/smax.py --learning           # + 15 min per seed: ICRL x2, IPPO, MAPPO on 3m
+    python benchmarks/smax.py --no-throughput --no-behaviour --learning \
+        --engines smax jaxmarl --algos ippo --variants "" nobits --budget 450 --seeds 0 1 2 3
+    python benchmarks/smax.py --merge              # the learning lines of every run so far
+
+Learning: each stem (see parse_stem) trains on each seed in turn for --budget seconds of
+wall time (the held-out seeds 10, 11, 12 unless told), each run into its own file under
+--runs-dir, so that one process per core (taskset -c K) never writes another's file.
+--merge gathers them into benchmarks/results/smax.json, {stem: {budget_s, config, commit,
+jaxmarl_version, runs: [{seed, wall_time, env_steps, win_rate, train_win_rate,
+first_train_win}]}} (per evaluation: 256 greedy battles, and the training battles' win rate
+since the last one), and prints <stem>_win_rate (the median over seeds of each run's mean
+of its last 3 evaluations), <stem>_seed<k>_win_rate, <stem>_env_steps_to_first_train_win
+(median; inf when most runs never win) and ICRL's probability of improvement over each
+baseline on the same map.
 
 Throughput: env steps per second with random valid actions, the policy and env.step inside
 one jit-compiled lax.scan over vmapped environments (a reset is computed on every step in
@@ -23,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import math
@@ -37,6 +51,7 @@ import numpy as np
 from minicrl import icrl
 from minicrl.envs import make_env
 from minicrl.envs.smax import NUM_MOVES
+from minicrl.stats import final_score, probability_of_improvement
 
 WIN_BONUS = 100.0   # JaxMARL's reward at a win, raised so that a win is told apart from damage
 SIZES = (1, 64, 256, 1024)
@@ -181,54 +196,148 @@ ICRL_SMAX = dict(
     target_entropy=0.5, eval_envs=256, eval_every=10)
 
 
-def learning_icrl(map_name, seed, budget):
-    config = icrl.Config(env=f"smax:{map_name}", seed=seed, num_epochs=1_000_000,
-                         max_seconds=budget, verbose=True, **ICRL_SMAX)
-    _, metrics = icrl.make_train(config)(jax.random.PRNGKey(seed))
-    return metrics
+# ---- learning: ICRL and the baselines on both engines, one run per process ------------------
+# A stem names one learning setting, matched whole by graders:
+#     <engine>_<map>_<algo>[_nobits][_endbattle]
+#   engine   smax (SMAX-lite) or jaxmarl (JaxMARL 0.2.0's HeuristicEnemySMAX, .[compare])
+#   nobits   ICRL: the known-dead bits reach m_g only (icrl.Config.obs_columns hides them from
+#            the networks); IPPO, MAPPO: an env without the bits (JaxMARL's observation)
+#   endbattle  the episode ends at the battle, as JaxMARL's own (end="battle"); not for ICRL,
+#            whose buffer must store the winning observation
+ENGINES, ALGOS = ("smax", "jaxmarl"), ("icrl", "ippo", "mappo")
+FLAGS = ("nobits", "endbattle")
+PPO_EVAL_EVERY = 16   # epochs of 1,024 env steps: an evaluation every ~16k env steps, as ICRL_SMAX's
 
 
-def learning_baseline(map_name, algo, seed, budget):
-    from minicrl import ppo  # the baselines' module, from the baselines issue
-    config = ppo.Config(env=f"smax:{map_name}", seed=seed, num_epochs=1_000_000, max_seconds=budget,
-                        eval_envs=256)   # the budget, not ppo.Config's 300 epochs, ends the run
-    _, metrics = ppo.make_train(config, algo=algo)(jax.random.PRNGKey(seed))
-    return metrics
+def parse_stem(stem):
+    """'jaxmarl_3s_vs_5z_ippo_nobits' -> (engine, map, algo, nobits, endbattle), checked."""
+    parts = stem.split("_")
+    flags = set()
+    while parts and parts[-1] in FLAGS:
+        flags.add(parts.pop())
+    if len(parts) < 3 or parts[0] not in ENGINES or parts[-1] not in ALGOS:
+        raise ValueError(f"a stem is <engine>_<map>_<algo>[_nobits][_endbattle] with engine in "
+                         f"{ENGINES} and algo in {ALGOS}, got {stem!r}")
+    engine, map_name, algo = parts[0], "_".join(parts[1:-1]), parts[-1]
+    if algo == "icrl" and "endbattle" in flags:
+        raise ValueError(f"{stem}: ICRL needs end='after', so that the winning observation reaches its buffer")
+    return engine, map_name, algo, "nobits" in flags, "endbattle" in flags
 
 
-def evaluations(metrics):
-    """(wall time, win rate) of each evaluation in a run's metrics."""
-    return [(t, v) for t, v in zip(metrics["wall_time"], metrics["eval_success"]) if not math.isnan(v)]
+def stem_setup(stem, seed, budget):
+    """The env and config of one stem's run: (env, config)."""
+    from minicrl import ppo
+    engine, map_name, algo, nobits, endbattle = parse_stem(stem)
+    env = make_env(f"{engine}:{map_name}", dead_bits=not (nobits and algo != "icrl"),
+                   end="battle" if endbattle else "after")
+    common = dict(seed=seed, num_epochs=10**7, max_seconds=budget, verbose=True)
+    if algo == "icrl":
+        view = env.columns_without_bits if nobits else None
+        return env, icrl.Config(env=f"{engine}:{map_name}", obs_columns=view, **common, **ICRL_SMAX)
+    # the baselines' tuned settings are SMAX-lite's (ppo.TUNED), on both engines
+    config = ppo.tuned_config(f"smax:{map_name}", algo, eval_envs=256, eval_every=PPO_EVAL_EVERY, **common)
+    return env, dataclasses.replace(config, env=f"{engine}:{map_name}")
 
 
-def learning(map_name, algos, seeds, budget, out, first_seed=0):
-    curves = {}
-    for algo in algos:
-        runs = []
-        for seed in range(first_seed, first_seed + seeds[algo]):  # one after another, each with the whole budget
-            metrics = (learning_icrl(map_name, seed, budget) if algo == "icrl"
-                       else learning_baseline(map_name, algo, seed, budget))
-            runs.append({"seed": seed, "wall_time": [t for t, _ in evaluations(metrics)],
-                         "env_steps": [s for s, v in zip(metrics["env_steps"], metrics["eval_success"])
-                                       if not math.isnan(v)],
-                         "win_rate": [v for _, v in evaluations(metrics)]})
-        curves[algo] = runs
-        save_curves(out, map_name, budget, curves)
-        finals = [np.mean(r["win_rate"][-3:]) for r in runs]
-        print(f"smax_{map_name}_{algo}_win_rate: {np.median(finals):.3f}", flush=True)
-        if algo == "icrl":
-            print(f"smax_{map_name}_icrl_best_win_rate: {np.median([max(r['win_rate']) for r in runs]):.3f}")
-            first = [next((t for t, v in zip(r["wall_time"], r["win_rate"]) if v >= 0.5), math.nan)
-                     for r in runs]
-            print(f"smax_{map_name}_icrl_seconds_to_win_0.5: {np.median(first):.0f}", flush=True)
+def train_run(stem, seed, budget):
+    """One run of a stem: (env, config, run), run = {seed, wall_time, env_steps, win_rate,
+    train_win_rate} per evaluation and first_train_win, the env steps at the first won
+    training battle (None: none)."""
+    from minicrl import ppo
+    env, config = stem_setup(stem, seed, budget)
+    algo = parse_stem(stem)[2]
+    train = icrl.make_train(config, env) if algo == "icrl" else ppo.make_train(config, env, algo=algo)
+    _, m = train(jax.random.PRNGKey(seed))
+    won = [s for s, w in zip(m["env_steps"], m["train_success"]) if w > 0]
+    run = {"seed": seed, "wall_time": [], "env_steps": [], "win_rate": [], "train_win_rate": [],
+           "first_train_win": won[0] if won else None}
+    wins = episodes = 0.0
+    for t, steps, ev, tr, n in zip(m["wall_time"], m["env_steps"], m["eval_success"],
+                                   m["train_success"], m["episodes"]):
+        if n > 0:
+            wins, episodes = wins + tr * n, episodes + n
+        if not math.isnan(ev):          # the training battles since the last evaluation
+            run["wall_time"].append(t)
+            run["env_steps"].append(steps)
+            run["win_rate"].append(ev)
+            run["train_win_rate"].append(wins / episodes if episodes else math.nan)
+            wins = episodes = 0.0
+    return env, config, run
 
 
-def save_curves(out, map_name, budget, curves):
-    """Per-seed evaluation curves, {map: {budget_s, curves: {algo: [run, ...]}}}, for the notebooks."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    existing = json.loads(out.read_text()) if out.exists() else {}
-    existing[map_name] = {"budget_s": budget, "curves": curves}
-    out.write_text(json.dumps(existing, indent=1))
+def commit_id():
+    import subprocess
+    out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return out.stdout.strip() or "unknown"
+
+
+def jaxmarl_version():
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("jaxmarl")
+    except PackageNotFoundError:
+        return None
+
+
+def run_file(runs_dir, stem, seed):
+    return runs_dir / f"{stem}_seed{seed}.json"
+
+
+def learning(stems, seeds, budget, runs_dir):
+    """Train every stem on every seed, one after another, each run into its own file (so that
+    processes on other cores never write the same file); then merge."""
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    for stem in stems:
+        parse_stem(stem)
+    for stem in stems:
+        for seed in seeds:
+            env, config, run = train_run(stem, seed, budget)
+            config = {**dataclasses.asdict(config), "dead_bits": env.dead_bits, "end": env.end}
+            record = {"stem": stem, "budget_s": budget, "config": config,
+                      "commit": commit_id(), "jaxmarl_version": jaxmarl_version(), "run": run}
+            run_file(runs_dir, stem, seed).write_text(json.dumps(record, indent=1))
+            print(f"{stem}_seed{seed}_win_rate: {final_score(run['win_rate']):.3f}", flush=True)
+
+
+def merge(runs_dir, out):
+    """All run files -> {stem: {budget_s, config, commit, jaxmarl_version, runs: [...]}}, written
+    to `out`; a stem's runs must share one budget and config (but for the seed)."""
+    merged = {}
+    for path in sorted(runs_dir.glob("*_seed*.json")):
+        record = json.loads(path.read_text())
+        config = {k: v for k, v in record["config"].items() if k != "seed"}
+        entry = merged.setdefault(record["stem"], {
+            "budget_s": record["budget_s"], "config": config, "commit": record["commit"],
+            "jaxmarl_version": record["jaxmarl_version"], "runs": []})
+        if entry["budget_s"] != record["budget_s"] or entry["config"] != config:
+            raise ValueError(f"{path}: another budget or config than the other runs of {record['stem']}")
+        entry["runs"].append(record["run"])
+    for entry in merged.values():
+        entry["runs"].sort(key=lambda r: r["seed"])
+    out.write_text(json.dumps(merged, indent=1))
+    return merged
+
+
+def report(merged):
+    """The `name: value` lines of every stem, and ICRL against the baselines on each map."""
+    scores = {}
+    for stem, entry in merged.items():
+        runs = entry["runs"]
+        scores[stem] = [final_score(r["win_rate"]) for r in runs]
+        for r, score in zip(runs, scores[stem]):
+            print(f"{stem}_seed{r['seed']}_win_rate: {score:.3f}")
+        print(f"{stem}_win_rate: {np.median(scores[stem]):.3f}")
+        first = [math.inf if r["first_train_win"] is None else r["first_train_win"] for r in runs]
+        print(f"{stem}_env_steps_to_first_train_win: {np.median(first):.0f}"
+              if np.isfinite(np.median(first)) else f"{stem}_env_steps_to_first_train_win: inf")
+    pairs = [("icrl", "ippo"), ("icrl", "mappo"), ("icrl_nobits", "ippo")]
+    for map_name in dict.fromkeys(parse_stem(s)[1] for s in merged):
+        for mine, theirs in pairs:
+            a, b = f"smax_{map_name}_{mine}", f"smax_{map_name}_{theirs}"
+            if a in scores and b in scores:
+                p, lo, hi = probability_of_improvement(scores[a], scores[b])
+                name = f"smax_{map_name}_{mine}_vs_{theirs}_prob_improvement"
+                print(f"{name}: {p:.3f}\n{name}_lo: {lo:.3f}\n{name}_hi: {hi:.3f}")
 
 
 def main():
@@ -239,30 +348,42 @@ def main():
     parser.add_argument("--no-throughput", action="store_true")
     parser.add_argument("--no-behaviour", action="store_true")
     parser.add_argument("--no-jaxmarl", action="store_true", help="SMAX-lite only, even where jaxmarl is installed")
-    parser.add_argument("--learning", action="store_true", help="also train ICRL and the baselines")
+    parser.add_argument("--learning", action="store_true", help="train --stems, each seed in turn")
+    parser.add_argument("--engines", nargs="*", default=["smax"], choices=ENGINES)
     parser.add_argument("--learning-maps", nargs="*", default=["3m"])
-    parser.add_argument("--budget", type=float, default=900.0, help="CPU seconds per seed")
-    parser.add_argument("--algos", nargs="*", default=["icrl", "ippo", "mappo"])
-    parser.add_argument("--icrl-seeds", type=int, default=2)
-    parser.add_argument("--baseline-seeds", type=int, default=1)
-    parser.add_argument("--first-seed", type=int, default=0,
-                        help="seeds first-seed, first-seed + 1, ... (to split a run over processes)")
+    parser.add_argument("--algos", nargs="*", default=list(ALGOS), choices=ALGOS)
+    parser.add_argument("--variants", nargs="*", default=[""],
+                        help="stem suffixes: '' (as shipped), nobits, endbattle, nobits_endbattle")
+    parser.add_argument("--stems", nargs="*", help="train these stems (instead of the product of "
+                        "--engines, --learning-maps, --algos and --variants)")
+    parser.add_argument("--seeds", nargs="*", type=int, default=[10, 11, 12],
+                        help="the held-out seeds (10, 11, 12) unless told")
+    parser.add_argument("--budget", type=float, default=900.0, help="CPU seconds per run")
+    parser.add_argument("--runs-dir", type=pathlib.Path, default=pathlib.Path("benchmarks/results/smax_runs"))
+    parser.add_argument("--merge", action="store_true",
+                        help="merge --runs-dir into --out and print the learning lines (no training)")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/results/smax.json"))
     args = parser.parse_args()
     for size in args.sizes:
         if size not in STEPS:
             parser.error(f"--sizes must be among {list(STEPS)}, got {size}")
 
-    if args.learning and set(args.algos) - {"icrl"}:
+    if args.merge:
+        report(merge(args.runs_dir, args.out))
+        return
+    stems = args.stems or [f"{e}_{m}_{a}" + (f"_{v}" if v else "") for e in args.engines
+                           for m in args.learning_maps for a in args.algos for v in args.variants]
+    for stem in stems if args.learning else []:
         try:
-            from minicrl import ppo  # noqa: F401
-        except ImportError:
-            parser.error("the baselines need minicrl.ppo, which is not installed here: use --algos icrl")
+            parse_stem(stem)
+        except ValueError as error:
+            parser.error(str(error))
     jm_smax = None if args.no_jaxmarl else import_jaxmarl()
+    if args.learning and any(s.startswith("jaxmarl_") for s in stems) and jm_smax is None:
+        parser.error("the jaxmarl engine needs jaxmarl: pip install -e '.[compare]'")
     print(f"jax_version: {jax.__version__}")
     if jm_smax is not None:
-        from importlib.metadata import version
-        print(f"jaxmarl_version: {version('jaxmarl')}", flush=True)
+        print(f"jaxmarl_version: {jaxmarl_version()}", flush=True)
     for map_name in args.maps:
         engines = [smax_lite(map_name)] + ([jaxmarl_engine(jm_smax, map_name)] if jm_smax else [])
         if not args.no_throughput:
@@ -270,10 +391,8 @@ def main():
         if not args.no_behaviour:
             behaviour(engines, map_name, args.episodes)
     if args.learning:
-        seeds = {algo: args.icrl_seeds if algo == "icrl" else args.baseline_seeds for algo in args.algos}
-        for map_name in args.learning_maps:
-            learning(map_name, args.algos, seeds, args.budget, args.out, args.first_seed)
-
+        learning(stems, args.seeds, args.budget, args.runs_dir)
+        report(merge(args.runs_dir, args.out))
 
 if __name__ == "__main__":
     main()

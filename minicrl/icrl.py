@@ -55,6 +55,8 @@ class Config:
     critic_action: str = "relaxed"  # what the critic sees: "relaxed", "softmax" or "onehot"
     tau: float = 1.0                # Gumbel-softmax temperature
     sample_rows: str = "all"        # "choice": only rows whose agent had > 1 valid action (SMAX)
+    obs_columns: tuple | None = None  # the observation columns actor and critic see (None: all);
+                                      # m_g always reads the whole observation
     eval_envs: int = 64             # environments of one deterministic evaluation
     eval_every: int = 5             # epochs between evaluations
     max_seconds: float | None = None  # stop after this much wall time (lectures, benchmarks)
@@ -62,6 +64,8 @@ class Config:
 
     def __post_init__(self):  # a list of widths is fine too; jit needs a hashable config
         object.__setattr__(self, "hidden", tuple(self.hidden))
+        if self.obs_columns is not None:
+            object.__setattr__(self, "obs_columns", tuple(int(c) for c in self.obs_columns))
 
 
 def check_config(config: Config) -> None:
@@ -499,9 +503,27 @@ class Runner(NamedTuple):
 # The two halves of a step around the environment are jitted on their own, so that a host
 # env's Python loop runs compiled code on both sides of its env.step (inside lax.scan, for
 # JAX envs, they are simply inlined).
-@partial(jax.jit, static_argnames=("config", "head", "deterministic"))
-def act_on_goal(params, key, obs, mask, g_star, config, head, deterministic):
-    """Every agent of every env acts on the commanded goal. obs: (E, N, obs_dim) -> ActorOut (E, N, ...)."""
+def network_view(obs, columns):
+    """The columns of an observation (..., obs_dim) that the networks see; None: all of them."""
+    return obs if columns is None else obs[..., np.asarray(columns)]
+
+
+def network_obs_dim(env, config):
+    """The width of the observation the networks see (config.obs_columns, or all of env.obs_dim)."""
+    columns = config.obs_columns
+    if columns is None:
+        return env.obs_dim
+    if not columns or min(columns) < 0 or max(columns) >= env.obs_dim:
+        raise ValueError(f"obs_columns must be a non-empty tuple of column indices in 0..{env.obs_dim - 1} "
+                         f"(the observation's width is {env.obs_dim}), got {columns}")
+    return len(columns)
+
+
+@partial(jax.jit, static_argnames=("config", "head", "deterministic", "columns"))
+def act_on_goal(params, key, obs, mask, g_star, config, head, deterministic, columns=None):
+    """Every agent of every env acts on the commanded goal, seeing the observation's `columns`
+    (None: all). obs: (E, N, obs_dim) -> ActorOut (E, N, ...)."""
+    obs = network_view(obs, columns)
     E, N, obs_dim = obs.shape
     goal = jnp.broadcast_to(g_star, (E * N, g_star.shape[-1]))
     out = act(params, key, obs.reshape(E * N, obs_dim), goal, mask.reshape(E * N, -1),
@@ -509,25 +531,29 @@ def act_on_goal(params, key, obs, mask, g_star, config, head, deterministic):
     return jax.tree.map(lambda x: x.reshape(E, N, *x.shape[1:]), out)
 
 
-@partial(jax.jit, static_argnames=("m_g",))
-def record(obs, critic_action, mask, episode_id, done, m_g):
-    """This step's Transition (leaves (E, N, ...)) and the episode ids after it."""
+@partial(jax.jit, static_argnames=("m_g", "columns"))
+def record(obs, critic_action, mask, episode_id, done, m_g, columns=None):
+    """This step's Transition (leaves (E, N, ...)) and the episode ids after it. The goal map
+    reads the whole observation; the buffer keeps the `columns` the networks see."""
     E, N = obs.shape[:2]
     achieved = jax.vmap(m_g)(obs)                                      # (E, [N,] goal_dim)
     achieved = achieved if achieved.ndim == 3 else achieved[:, None]   # a collective goal...
     achieved = jnp.broadcast_to(achieved, (E, N, achieved.shape[-1]))  # ...is every agent's
     ids = jnp.broadcast_to(episode_id[:, None], (E, N))
-    return Transition(obs, critic_action, mask, achieved, ids), episode_id + done.astype(jnp.int32)
+    return (Transition(network_view(obs, columns), critic_action, mask, achieved, ids),
+            episode_id + done.astype(jnp.int32))
 
 
 def rollout_step(envs: BatchedEnv, params, config, pieces: Pieces, deterministic, runner, key):
     """All agents of all environments act on the commanded goal g*; one env step."""
     k_act, k_env = jax.random.split(key)
     mask = jnp.asarray(envs.action_mask(runner.env_state))             # (E, N, n)
-    out = act_on_goal(params, k_act, runner.obs, mask, pieces.g_star, config, pieces.head, deterministic)
+    out = act_on_goal(params, k_act, runner.obs, mask, pieces.g_star, config, pieces.head, deterministic,
+                      config.obs_columns)
     obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
     done = jnp.asarray(done)
-    transition, episode_id = record(runner.obs, out.critic_action, mask, runner.episode_id, done, pieces.m_g)
+    transition, episode_id = record(runner.obs, out.critic_action, mask, runner.episode_id, done, pieces.m_g,
+                                    config.obs_columns)
     return Runner(env_state, jnp.asarray(obs), episode_id), (transition, done, jnp.asarray(info["success"]))
 
 
@@ -620,11 +646,12 @@ def init_run(env, envs, config: Config, pieces: Pieces, key):
     k_init, k_reset = jax.random.split(key)
     obs, env_state = envs.reset(k_reset)
     runner = Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
-    params = init_params(k_init, env.obs_dim, env.action_spec, pieces.g_star.shape[0], config)
+    obs_dim = network_obs_dim(env, config)
+    params = init_params(k_init, obs_dim, env.action_spec, pieces.g_star.shape[0], config)
     columns = config.num_envs * env.num_agents
     mask_size = jnp.asarray(envs.action_mask(env_state)).shape[-1]
     buffer = init_buffer(config.max_replay, Transition(
-        jnp.zeros((columns, env.obs_dim)), jnp.zeros((columns, env.action_spec.size)),
+        jnp.zeros((columns, obs_dim)), jnp.zeros((columns, env.action_spec.size)),
         jnp.zeros((columns, mask_size), bool), jnp.zeros((columns, pieces.g_star.shape[0])),
         jnp.zeros(columns, jnp.int32)))
     return TrainState(params, OPTIMIZER(config.lr).init(params)), runner, buffer
@@ -667,6 +694,7 @@ def make_loop(config: Config, env, overrides, over_seeds):
     if over_seeds and not env.is_jax:
         raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
                          "seed by seed with make_train")
+    network_obs_dim(env, config)                                    # checks obs_columns
     pieces = make_pieces(env, config, **overrides)
     envs = batched(env, config.num_envs)
     spread = jax.vmap if over_seeds else (lambda f: f)               # over the seed axis

@@ -157,8 +157,9 @@ def battle_states(env, key, params=None, config=icrl.Config(), pieces=None):
         mask = env.action_mask(state)
         if params is None:
             return jax.random.categorical(key, jnp.where(mask, 0.0, -jnp.inf))
+        columns = getattr(config, "obs_columns", None)        # ppo.Config has no view
         return icrl.act_on_goal(params, key, obs[None], mask[None], pieces.g_star, config,
-                                pieces.head, True).action[0]
+                                pieces.head, True, columns).action[0]
 
     def body(carry, key):
         obs, state = carry

@@ -57,6 +57,7 @@ class Config:
     max_grad_norm: float = 0.5      # global gradient norm clip
     lr: float = 3e-4                # Adam learning rate (chosen per env by a sweep, see TUNED)
     hidden: tuple = (128, 128)      # MLP widths, ICRL's
+    obs_columns: tuple | None = None  # the observation columns the networks see (None: all), ICRL's
     eval_envs: int = 64             # environments of one deterministic evaluation
     eval_every: int = 5             # epochs between evaluations
     max_seconds: float | None = None  # stop after this much wall time (benchmarks)
@@ -64,6 +65,8 @@ class Config:
 
     def __post_init__(self):  # a list of widths is fine too; jit needs a hashable config
         object.__setattr__(self, "hidden", tuple(self.hidden))
+        if self.obs_columns is not None:
+            object.__setattr__(self, "obs_columns", tuple(int(c) for c in self.obs_columns))
 
 
 # The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
@@ -285,16 +288,22 @@ class Setup(NamedTuple):
     pieces: icrl.Pieces    # m_g, g* and the head, as icrl's acting and evaluation take them
 
 
+def no_goal(obs):
+    """PPO's evaluation records no goals (it reads only success): a placeholder m_g, so that
+    an env whose m_g cannot run (SMAX-lite with dead_bits=False) is still evaluated."""
+    return jnp.zeros(1)
+
+
 def acting_pieces(env) -> icrl.Pieces:
     """The parts of icrl.Pieces that acting and evaluation use; the losses' stay None."""
     head = categorical_head if env.action_spec.kind == "discrete" else gaussian_head
-    return icrl.Pieces(loss_fn=None, relabel=None, m_g=env.m_g, g_star=jnp.asarray(env.g_star, jnp.float32),
+    return icrl.Pieces(loss_fn=None, relabel=None, m_g=no_goal, g_star=jnp.asarray(env.g_star, jnp.float32),
                        head=head, target_entropy=None, sample_batch=None, actor_loss=None)
 
 
-def critic_input(envs: icrl.BatchedEnv, runner: icrl.Runner, algo):
-    """What the critic sees now, (E, N, critic_dim): the observations or the world state."""
-    return runner.obs if algo == "ippo" else jnp.asarray(envs.world_state(runner.env_state))
+def critic_input(envs: icrl.BatchedEnv, runner: icrl.Runner, algo, columns):
+    """What the critic sees now, (E, N, critic_dim): the observations' `columns` or the world state."""
+    return icrl.network_view(runner.obs, columns) if algo == "ippo" else jnp.asarray(envs.world_state(runner.env_state))
 
 
 @jax.jit
@@ -313,13 +322,14 @@ def rollout_step(envs: icrl.BatchedEnv, params, config: Config, setup: Setup, ru
     k_act, k_env = jax.random.split(key)
     p = setup.pieces
     mask = jnp.asarray(envs.action_mask(runner.env_state))                  # (E, N, n)
-    x = critic_input(envs, runner, setup.algo)
-    out = icrl.act_on_goal(params, k_act, runner.obs, mask, p.g_star, config, p.head, False)
-    obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
-    obs, done = jnp.asarray(obs), jnp.asarray(done)
-    reward = jnp.asarray(setup.reward_fn(runner.obs, obs, done, info))
-    transition = record(params, p.g_star, runner.obs, x, mask, out, reward, done)
-    runner = icrl.Runner(env_state, obs, runner.episode_id + done.astype(jnp.int32))
+    x = critic_input(envs, runner, setup.algo, config.obs_columns)
+    obs = icrl.network_view(runner.obs, config.obs_columns)                 # what the actor sees
+    out = icrl.act_on_goal(params, k_act, obs, mask, p.g_star, config, p.head, False)
+    next_obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
+    next_obs, done = jnp.asarray(next_obs), jnp.asarray(done)
+    reward = jnp.asarray(setup.reward_fn(runner.obs, next_obs, done, info))
+    transition = record(params, p.g_star, obs, x, mask, out, reward, done)
+    runner = icrl.Runner(env_state, next_obs, runner.episode_id + done.astype(jnp.int32))
     return runner, (transition, done, jnp.asarray(info["success"]))
 
 
@@ -333,7 +343,7 @@ def collect(envs, config, setup, params, runner, key):
     """One epoch of data: (runner, trajectory (T, E, N, ...), V(x_T) (E, N), statistics).
     train_success is nan in an epoch where no episode ended."""
     runner, (traj, done, success) = rollout(envs, params, config, setup, runner, key)
-    last_value = value(params, critic_input(envs, runner, setup.algo), setup.pieces.g_star)
+    last_value = value(params, critic_input(envs, runner, setup.algo, config.obs_columns), setup.pieces.g_star)
     episodes = done.sum()
     return runner, traj, last_value, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
 
@@ -343,7 +353,8 @@ def init_run(envs, env, config, setup, critic_dim, key):
     k_init, k_reset = jax.random.split(key)
     obs, env_state = envs.reset(k_reset)
     runner = icrl.Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
-    params = init_params(k_init, env.obs_dim, env.action_spec, setup.pieces.g_star.shape[0], critic_dim, config)
+    obs_dim = icrl.network_obs_dim(env, config)
+    params = init_params(k_init, obs_dim, env.action_spec, setup.pieces.g_star.shape[0], critic_dim, config)
     return icrl.TrainState(params, optimizer(config).init(params)), runner
 
 
@@ -378,9 +389,10 @@ def make_run(config: Config, env, algo, reward_fn, over_seeds=False) -> Run:
     if over_seeds and not env.is_jax:
         raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
                          "seed by seed with make_train")
+    icrl.network_obs_dim(env, config)                               # checks obs_columns
     setup = Setup(algo, env.action_spec.kind, reward_fn or goal_reward, acting_pieces(env))
     probe = icrl.batched(env, 1)
-    critic_dim = env.obs_dim if algo == "ippo" else \
+    critic_dim = icrl.network_obs_dim(env, config) if algo == "ippo" else \
         np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
     spread = jax.vmap if over_seeds else (lambda f: f)               # over the seed axis
     compiled = jax.jit if env.is_jax else (lambda f: f)             # host envs: a Python loop

@@ -154,6 +154,67 @@ def test_win_ends_one_step_later_and_its_observation_reaches_the_buffer():
     assert int(future[0, 0]) == 1, "the first step's positive goal must be the win"
 
 
+def test_end_at_the_battle_pays_there():
+    """end="battle" (JaxMARL's ending): the winning step ends the episode and pays."""
+    env = make_env("smax:tiny", end="battle")
+    assert env.episode_limit == 100
+    state = battle(env, [[10, 16], [13, 16]], health=[45, 5])
+    obs, state, done, info = jitted(env).step(jax.random.PRNGKey(0), state, jnp.array([5]))
+    assert bool(done) and bool(info["success"]) and bool(info["goal_reached"])
+    assert int(state.t) == 0, "the episode must reset at the battle's end"
+    lost = battle(env, [[10, 16], [11, 16]], health=[5, 35])
+    _, _, done, info = jitted(env).step(jax.random.PRNGKey(1), lost, jnp.array([4]))
+    assert bool(done) and not bool(info["success"]), "a lost battle ends at once, without success"
+
+
+def test_without_bits_the_goal_map_refuses():
+    env = make_env("smax:3m", dead_bits=False)
+    assert env.obs_dim == 75 and env.columns_without_bits == tuple(range(75))
+    obs, _ = jitted(env).reset(jax.random.PRNGKey(0))
+    assert obs.shape == (3, 75)
+    np.testing.assert_array_equal(obs, jitted(make_env("smax:3m")).reset(jax.random.PRNGKey(0))[0][:, :75])
+    with pytest.raises(ValueError, match="dead_bits=False"):
+        env.m_g(obs)
+    with pytest.raises(ValueError, match="dead_bits=False"):
+        make_env("smax:3m", dead_bits=False, goal="identity").g_star
+    with pytest.raises(ValueError, match="end"):
+        make_env("smax:3m", end="later")
+
+
+def test_networks_only_view_keeps_the_goal_map_whole():
+    """Config(obs_columns=env.columns_without_bits): the networks and the buffer see JaxMARL's
+    75 columns, while m_g still reads the bits and reaches g* exactly at a win."""
+    env = make_env("smax:tiny")                  # a marine against a zergling with 5 health
+    state = battle(env, [[10, 16], [13, 16]], health=[45, 5])
+    config = icrl.Config(env="smax:tiny", num_envs=1, unroll_length=2, max_replay=2,
+                         obs_columns=env.columns_without_bits)
+    pieces = icrl.make_pieces(env, config, head=attack_head)
+    runner = icrl.Runner(jax.tree.map(lambda x: x[None], state), jitted(env).observe(state)[None],
+                         jnp.zeros(1, jnp.int32))
+    width = env.obs_dim - env.num_enemies
+    params = icrl.init_params(jax.random.PRNGKey(0), width, env.action_spec, 1, config)
+    rollout = jax.jit(lambda p, r, k: icrl.rollout(icrl.batched(env, 1), p, config, pieces, False, r, k, 2))
+    _, (tr, done, success) = rollout(params, runner, jax.random.PRNGKey(1))
+    assert tr.obs.shape[-1] == width, "the buffer keeps only the columns the networks see"
+    np.testing.assert_allclose(tr.goal[:, 0, 0, 0], [5 / 35, 0.0], rtol=1e-6)   # the win is stored
+    assert float(tr.goal[1, 0, 0, 0]) == float(env.g_star[0]) and bool(success[1, 0])
+    with pytest.raises(ValueError, match="obs_columns"):
+        icrl.make_train(icrl.Config(env="smax:3m", obs_columns=(0, 78)))
+
+
+def test_ppo_with_the_view_is_ppo_without_the_bits():
+    """The same columns two ways, the view or an env without them, train the same baseline."""
+    from minicrl import ppo
+    common = dict(num_envs=4, unroll_length=8, num_epochs=2, eval_envs=4, eval_every=2, verbose=False)
+    viewed = ppo.Config(env="smax:tiny", obs_columns=make_env("smax:tiny").columns_without_bits, **common)
+    p1, m1 = ppo.make_train(viewed)(jax.random.PRNGKey(0))
+    p2, m2 = ppo.make_train(ppo.Config(env="smax:tiny", **common), env=make_env("smax:tiny", dead_bits=False))(
+        jax.random.PRNGKey(0))
+    assert p1["actor"][0]["w"].shape[0] == make_env("smax:tiny", dead_bits=False).obs_dim + 1
+    jax.tree.map(np.testing.assert_array_equal, p1, p2)
+    assert m1["value_loss"] == m2["value_loss"]
+
+
 def test_sampling_can_skip_rows_without_a_choice():
     """Config(sample_rows="choice"): a dead ally's rows (only "stop" valid) stay out of a batch."""
     T, C, n = 20, 6, 8

@@ -27,13 +27,16 @@ class ActionSpec(NamedTuple):
 
 
 def make_env(name: str, **kwargs):
-    """An environment by name, e.g. make_env("grid:maze"); kwargs go to its constructor."""
+    """An environment by name, e.g. make_env("grid:maze") or make_env("smax:3m", dead_bits=False);
+    kwargs go to its constructor. "jaxmarl:<map>" is JaxMARL's SMAX (needs jaxmarl installed)."""
     from functools import partial
 
-    from minicrl.envs import grid, smax, tag
+    from minicrl.envs import grid, jaxmarl_smax, smax, tag
     known = {"grid:maze": grid.maze, "grid:switches": grid.switches, "grid:rendezvous": grid.rendezvous,
              "tag:3": tag.tag3, "tag:6": tag.tag6, "tag:tiny": tag.tiny}
     known.update({f"smax:{scenario}": partial(smax.make, scenario) for scenario in smax.SCENARIOS})
+    # JaxMARL's own SMAX engine (the optional extra .[compare]), for comparing the two
+    known.update({f"jaxmarl:{scenario}": partial(jaxmarl_smax.make, scenario) for scenario in jaxmarl_smax.MAPS})
     if name not in known:
         raise ValueError(f"unknown environment {name!r}; known environments: {', '.join(sorted(known))}")
     return known[name](**kwargs)

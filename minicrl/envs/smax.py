@@ -28,9 +28,10 @@ Observation of ally i (JaxMARL's "unit_list" layout, then one extra block):
     attack action / (number of that unit's actions - 1), weapon cooldown fraction, unit type
     one-hot (6); all zero unless the unit is alive and within i's sight range;
     10 own features: health fraction, x / 32, y / 32, cooldown fraction, type one-hot (6);
-    a known-dead bit per enemy (E).
+    a known-dead bit per enemy (E), unless dead_bits=False.
 So 3m has 13 * 5 + 10 + 3 = 78 features (JaxMARL's 75 plus 3), 2s3z 13 * 9 + 10 + 5 = 132.
-A dead ally observes only the known-dead bits.
+A dead ally observes only the known-dead bits. dead_bits=False gives JaxMARL's observation
+exactly (3m: 75 features), in which a dead enemy looks like an unseen one.
 
 Goal map m_g (goal="health"): each ally's own goal, shape (N, 1): the enemies' remaining
 health fractions as that ally observes them, averaged over the enemies, in [0, 1]: a seen
@@ -38,19 +39,25 @@ enemy counts with its observed health, an unseen living one as full health (as t
 code), a known-dead one as 0. g* = 0, which every ally's goal equals exactly at a win.
 goal="identity" (the paper's m_g ablation): m_g is the joint observation (N * obs_dim,)
 and g* is one joint observation at reset with every enemy's health feature set to 0 and
-every known-dead bit set to 1.
+every known-dead bit set to 1. Both read the bits, so with dead_bits=False they raise: to
+hide the bits from the networks only, keep them and set icrl.Config(obs_columns=...), e.g.
+env.columns_without_bits.
 
-Episodes: a win is all enemies dead with at least one ally alive. The episode ends one
-step after the battle ends (win, loss or draw), as in the grids, so the final observation
-reaches the replay buffer; info["success"] (and info["goal_reached"], the baselines' sparse
-reward) is True at that step after a win. Otherwise it ends after max_steps = 100 steps.
-episode_limit = 101 covers the extra step.
+Episodes: a win is all enemies dead with at least one ally alive. With end="after" (the
+course's) the episode ends one step after the battle ends (win, loss or draw), as in the
+grids, so the final observation reaches the replay buffer; info["success"] (and
+info["goal_reached"], the baselines' sparse reward) is True at that step after a win.
+end="battle" ends the episode at the battle's last step and pays there, as JaxMARL does
+(ICRL then never stores a winning observation). Otherwise an episode ends after
+max_steps = 100 steps. episode_limit (101 with "after", 100 with "battle") is the longest.
 
 Deliberate differences from jaxmarl 0.2.0, all small:
-  - the known-dead bits: JaxMARL zeroes a dead enemy just like an unseen one, so its
-    observation cannot tell "dead" from "out of sight". The bits are team knowledge (every
-    ally, also a dead one, sees them), which is what lets every ally's goal reach g* at a win;
-  - the episode ends one step after the battle instead of at it, and a time-out after 100
+  - the known-dead bits (dead_bits=True, the default): JaxMARL zeroes a dead enemy just
+    like an unseen one, so its observation cannot tell "dead" from "out of sight". The bits
+    are team knowledge (every ally, also a dead one, sees them), which is what lets every
+    ally's goal reach g* at a win;
+  - the episode ends one step after the battle instead of at it (end="after", the default;
+    end="battle" is JaxMARL's), and a time-out after 100
     steps rather than JaxMARL's 101 (it checks the step counter before incrementing it); so
     an episode that ends in battle is one step longer than JaxMARL's, and the longest
     episode is 101 steps in both;
@@ -131,6 +138,8 @@ class SmaxEnv:
     max_steps: int = 100                  # battle steps before a time-out (JaxMARL's)
     unit_types: str = "all"               # type bits seen: "all", "teammates" or "none"
     goal: str = "health"                  # m_g: "health" (N, 1) or "identity" (joint obs)
+    dead_bits: bool = True                # append the known-dead bits (False: JaxMARL's obs)
+    end: str = "after"                    # "after": one step after the battle; "battle": at it
     is_jax = True
 
     def __post_init__(self):
@@ -144,6 +153,8 @@ class SmaxEnv:
             raise ValueError(f"unit_types must be 'all', 'teammates' or 'none', got {self.unit_types!r}")
         if self.goal not in ("health", "identity"):
             raise ValueError(f"goal must be 'health' or 'identity', got {self.goal!r}")
+        if self.end not in ("after", "battle"):
+            raise ValueError(f"end must be 'after' (one step after the battle) or 'battle', got {self.end!r}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be a positive integer, got {self.max_steps}")
 
@@ -162,7 +173,12 @@ class SmaxEnv:
 
     @property
     def obs_dim(self):
-        return UNIT_FEATURES * (self.num_units - 1) + OWN_FEATURES + self.num_enemies
+        return UNIT_FEATURES * (self.num_units - 1) + OWN_FEATURES + self.num_enemies * self.dead_bits
+
+    @property
+    def columns_without_bits(self):
+        """The observation's columns before the known-dead bits: JaxMARL's observation."""
+        return tuple(range(UNIT_FEATURES * (self.num_units - 1) + OWN_FEATURES))
 
     @property
     def action_spec(self):
@@ -174,7 +190,7 @@ class SmaxEnv:
 
     @property
     def episode_limit(self):
-        return self.max_steps + 1
+        return self.max_steps + (self.end == "after")
 
     @property
     def ws_dim(self):
@@ -194,10 +210,17 @@ class SmaxEnv:
         """(N, U - 1) ints: the units ally i observes, in order (other allies, then enemies)."""
         return np.array([[j for j in range(self.num_units) if j != i] for i in range(self.num_agents)])
 
+    def require_bits(self, what):
+        if not self.dead_bits:
+            raise ValueError(f"{what} reads the known-dead bits, and this env has dead_bits=False: "
+                             f"keep dead_bits=True and hide the bits from the networks only, with "
+                             f"icrl.Config(obs_columns=env.columns_without_bits)")
+
     @cached_property
     def g_star(self):
         if self.goal == "health":
             return np.zeros(1, np.float32)
+        self.require_bits("the identity goal g_star")
         obs = np.array(jax.jit(self.reset)(jax.random.PRNGKey(0))[0])   # (N, obs_dim)
         first = UNIT_FEATURES * (self.num_agents - 1)
         obs[:, first: first + UNIT_FEATURES * self.num_enemies: UNIT_FEATURES] = 0.0
@@ -298,8 +321,12 @@ class SmaxEnv:
         over = allies_dead | enemies_dead
         after = SmaxState(x, y, health, cooldown, move, last_attack, enemy_target, state.enemy_home,
                           t, over, enemies_dead & ~allies_dead)
-        success = state.won                       # the winning state was observed last step
-        done = state.over | ((t >= self.max_steps) & ~over)
+        if self.end == "after":
+            success = state.won                   # the winning state was observed last step
+            done = state.over | ((t >= self.max_steps) & ~over)
+        else:                                     # JaxMARL's: ends and pays at the battle
+            success = enemies_dead & ~allies_dead
+            done = over | (t >= self.max_steps)
         _, reset_state = self.reset(k_reset)
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, after)
         return self.observe(next_state), next_state, done, {"success": success, "goal_reached": success}
@@ -357,12 +384,13 @@ class SmaxEnv:
         own = jnp.concatenate([feats[:N, :1], state.pos[:N] / MAP_SIZE, feats[:N, 4:5],
                                feats[:N, 5:] * (self.unit_types == "all")], axis=1)
         own = jnp.where(alive[:N, None], own, 0.0)                          # (N, 10)
-        known_dead = jnp.broadcast_to(~alive[N:], (N, self.num_enemies)).astype(jnp.float32)
-        return jnp.concatenate([others.reshape(N, -1), own, known_dead], axis=1)
+        known_dead = jnp.broadcast_to(~alive[N:], (N, self.num_enemies))[:, :self.num_enemies * self.dead_bits]
+        return jnp.concatenate([others.reshape(N, -1), own, known_dead.astype(jnp.float32)], axis=1)
 
     def m_g(self, obs):
         """Goal map. obs (N, obs_dim) -> (N, 1) each ally's observed remaining enemy health in
         [0, 1], or, for goal="identity", the joint observation (N * obs_dim,)."""
+        self.require_bits("m_g")
         if self.goal == "identity":
             return obs.reshape(-1)
         first = UNIT_FEATURES * (self.num_agents - 1)

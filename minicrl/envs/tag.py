@@ -453,7 +453,7 @@ def icrl_policy(params, env: TagEnv, config):
     def policy(key, obs):
         mask = jnp.zeros((*np.shape(obs)[:2], 0), bool)
         return np.asarray(icrl.act_on_goal(params, key, jnp.asarray(obs), mask, pieces.g_star,
-                                           config, pieces.head, True).action)
+                                           config, pieces.head, True, config.obs_columns).action)
     return policy
 
 
