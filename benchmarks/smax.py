@@ -22,13 +22,16 @@ one jit-compiled lax.scan over vmapped environments (a reset is computed on ever
 both engines, which both auto-reset). Compile time is printed apart. Both engines run in
 this one process, interleaved, median of three repeats: compare them only as ratios.
 
-Behaviour: win rate and mean episode length of three scripted ally policies against the
+Behaviour: win rate and mean episode length of four scripted ally policies against the
 heuristic enemy, over the first episode of each of `--episodes` environments:
     random   uniform over the valid actions
+    attack_or_stop  uniform over "stop" and the valid attacks
     east     attack the lowest-index enemy in range, else move east
     stop     attack the lowest-index enemy in range, else stop
 SMAX-lite's episodes that end in battle are one step longer than JaxMARL's, by design (the
 episode ends one step after the battle, so that the winning observation is stored).
+--first-update: the same for IPPO's stochastic policy after its first update (one policy,
+both engines, JaxMARL's observation and ending on both).
 
 JaxMARL is optional (`pip install -e .[compare]`); without it only SMAX-lite's lines appear.
 """
@@ -73,7 +76,13 @@ def attack_else(fallback):
     return policy
 
 
-POLICIES = {"random": random_valid, "east": attack_else(1), "stop": attack_else(NUM_MOVES - 1)}
+def attack_or_stop(key, mask):
+    """Uniform over "stop" and the valid attacks: random play that never walks away (or in)."""
+    return random_valid(key, mask.at[:, :NUM_MOVES - 1].set(False))
+
+
+POLICIES = {"random": random_valid, "attack_or_stop": attack_or_stop, "east": attack_else(1),
+            "stop": attack_else(NUM_MOVES - 1)}
 
 
 # ---- the two engines behind one interface: reset(key), and step(key, state, policy) ----------
@@ -190,10 +199,36 @@ def behaviour(engines, map_name, episodes, length=102):
 # (the default is 0.5 ln 8 = 1.04): with it the stochastic training win rate no longer lags
 # the deterministic one by ~0.3, and one seed on one core ended at 0.85 (best 0.90) after 14
 # min, against 0.76-0.77 before (SPEC's prototype lessons name this knob).
+# Tuning seeds: 0 and 1. Every choice above was made on runs of seeds 0 and 1 (target_entropy
+# on both), so the figures a target is judged on use seeds 10, 11 and 12 (--seeds).
 ICRL_SMAX = dict(
     num_envs=64, unroll_length=25, updates_per_epoch=40, batch_size=256, gamma=0.99,
     hidden=(256, 256), lr=1e-3, min_replay=50, max_replay=500, sample_rows="choice",
     target_entropy=0.5, eval_envs=256, eval_every=10)
+
+
+# ---- IPPO's first policy on both engines ------------------------------------------------
+def first_update_lengths(map_name, engines, episodes, seed=0):
+    """Episode lengths and wins of one stochastic IPPO policy, after its first update, on each
+    engine: the policy trains one epoch on SMAX-lite; both engines then run it from reset,
+    with JaxMARL's observation and ending (dead_bits=False, end="battle"), so that the two
+    count the same steps. Prints <engine>_<map>_ippo_first_update_{win_rate, episode_length_p10,
+    _p50, _p90}."""
+    from minicrl import ppo
+    config = ppo.tuned_config(f"smax:{map_name}", "ippo", seed=seed, num_epochs=1, verbose=False)
+    params, _ = ppo.make_train(config, make_env(f"smax:{map_name}", dead_bits=False, end="battle"))(
+        jax.random.PRNGKey(seed))
+    for engine in engines:
+        env = make_env(f"{engine}:{map_name}", dead_bits=False, end="battle")
+        envs = icrl.batched(env, episodes)
+        _, done, success = jax.jit(lambda p, k: icrl.rollout_from_reset(
+            envs, config, ppo.acting_pieces(env), False, p, k, env.episode_limit))(params, jax.random.PRNGKey(7))
+        win, _, finished = first_episodes(done, success)
+        lengths = np.argmax(np.asarray(done), axis=0)[np.asarray(done).any(0)] + 1
+        name = f"{engine}_{map_name}_ippo_first_update"
+        print(f"{name}_win_rate: {win:.4f}")
+        for q in (10, 50, 90):
+            print(f"{name}_episode_length_p{q}: {np.percentile(lengths, q):.0f}", flush=True)
 
 
 # ---- learning: ICRL and the baselines on both engines, one run per process ------------------
@@ -347,6 +382,8 @@ def main():
     parser.add_argument("--episodes", type=int, default=1024, help="scripted episodes per policy")
     parser.add_argument("--no-throughput", action="store_true")
     parser.add_argument("--no-behaviour", action="store_true")
+    parser.add_argument("--first-update", action="store_true",
+                        help="episode lengths of IPPO's policy after one update, on each engine")
     parser.add_argument("--no-jaxmarl", action="store_true", help="SMAX-lite only, even where jaxmarl is installed")
     parser.add_argument("--learning", action="store_true", help="train --stems, each seed in turn")
     parser.add_argument("--engines", nargs="*", default=["smax"], choices=ENGINES)
@@ -390,6 +427,8 @@ def main():
             throughput(engines, map_name, args.sizes)
         if not args.no_behaviour:
             behaviour(engines, map_name, args.episodes)
+        if args.first_update:
+            first_update_lengths(map_name, [e.name for e in engines], args.episodes)
     if args.learning:
         learning(stems, args.seeds, args.budget, args.runs_dir)
         report(merge(args.runs_dir, args.out))

@@ -71,7 +71,7 @@ class Config:
 
 # The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
 # {3e-4, 1e-3}, one seed, once per env and algorithm) chose these; the tables are in its
-# docstring.
+# docstring. Tuning seed: 0. An env without an entry (SMAX-lite so far) uses Config's defaults.
 TUNED = {
     ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 1e-3},
     ("grid:maze", "mappo"): {"ent_coef": 0.05, "lr": 1e-3},
