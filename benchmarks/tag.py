@@ -168,15 +168,15 @@ def throughput():
 # Learning
 # ----------------------------------------------------------------------------------------
 def icrl_config(name, seed, budget):
-    return icrl.Config(env=name, seed=seed, num_envs=64, unroll_length=16, updates_per_epoch=16,
-                       num_epochs=10**6, min_replay=make_env(name).episode_limit, eval_every=20,
-                       max_seconds=budget, verbose=False)
+    assert icrl.PRESETS["tag"]["min_replay"] == make_env(name).episode_limit   # one whole episode
+    return icrl.Config(env=name, seed=seed, num_epochs=10**6, max_seconds=budget, verbose=False,
+                       **icrl.PRESETS["tag"])
 
 
 def train_icrl(env, name, seed, budget, **overrides):
     config = icrl_config(name, seed, budget)
     params, metrics = icrl.make_train(config, env, **overrides)(jax.random.PRNGKey(seed))
-    return tag.icrl_policy(params, env, config), metrics
+    return icrl.policy(params, env, config), metrics
 
 
 def train_icrl_each(env, name, seed, budget):
@@ -188,12 +188,7 @@ def train_ippo(env, name, seed, budget):
     from minicrl import ppo   # the baselines' module; its own tuned hyperparameters
     config = ppo.tuned_config(name, "ippo", seed=seed, num_epochs=10**6, max_seconds=budget, verbose=False)
     params, metrics = ppo.make_train(config, env, algo="ippo")(jax.random.PRNGKey(seed))
-    pieces = ppo.acting_pieces(env)
-
-    def policy(key, obs):
-        mask = np.zeros((*obs.shape[:2], 0), bool)
-        return np.asarray(icrl.act_on_goal(params, key, obs, mask, pieces.g_star, config, pieces.head, True).action)
-    return policy, metrics
+    return icrl.policy(params, env, config, ppo.acting_pieces(env)), metrics
 
 
 LEARNERS = {"icrl": train_icrl, "icrl_each": train_icrl_each, "ippo": train_ippo}

@@ -12,7 +12,7 @@ algorithm box:
     5. actor       gumbel_softmax, discrete_head, tanh_gaussian_head
     6. losses      critic_loss, actor_loss, alpha_loss, update_step (Pieces: what to swap)
     7. buffer      init_buffer, add_to_buffer, sample_batch
-    8. the loop    update_epoch, rollout, collect, evaluate, make_train -> train(key), train_seeds
+    8. the loop    update_epoch, rollout, collect, evaluate, policy, make_train -> train(key), train_seeds
     9. saving      save, load
 
 Shapes: B = batch, d = representation size, T = time, C = columns (env x agent),
@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from minicrl.envs import BatchedEnv, batched, make_env  # noqa: F401  the env contract, re-exported
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,6 +91,30 @@ def check_config(config: Config) -> None:
         raise ValueError(f"sample_rows must be 'all' or 'choice', got {config.sample_rows!r}")
     if config.critic_action not in CRITIC_ACTIONS:
         raise ValueError(f"critic_action must be one of {CRITIC_ACTIONS}, got {config.critic_action!r}")
+
+
+# Settings per env family, for the demos (python -m minicrl demo --env ...), the benchmarks and
+# the notebooks: icrl.Config(env="smax:3m", **PRESETS["smax"]). The grids use Config's defaults.
+# tag: benchmarks/tag.py's, whose runs are in benchmarks/results/tag.json; min_replay is one
+# episode (50 steps), so that every column holds a whole episode before training starts.
+# smax: chosen for SMAX-lite 3m on 2 CPU cores. Replay ratio ~2 (40 x 256 samples per
+# 64 x 25 x 3 agent steps). sample_rows="choice" keeps dead allies (who can only stop) out of
+# the batch: with them, alpha steered the *mean* entropy to its target while living allies
+# stayed near uniform, and the best evaluation in 10 loaded minutes was 0.39 (0.74 without).
+# lr 1e-3 (not the paper's 3e-4) lets alpha fall within minutes: first wins after ~140k env
+# steps, last three evaluations 0.70, 0.79, 0.68 in the same budget. target_entropy 0.5 nats
+# (the default is 0.5 ln 8 = 1.04): with it the stochastic training win rate no longer lags
+# the deterministic one by ~0.3, and one seed on one core ended at 0.85 (best 0.90) after 14
+# min, against 0.76-0.77 before (SPEC's prototype lessons name this knob). Tuning seeds: 0
+# and 1, on which every choice above was made (target_entropy on both), so the figures a
+# target is judged on use seeds 10, 11 and 12 (benchmarks/smax.py --seeds).
+PRESETS = {
+    "grid": {},
+    "tag": dict(num_envs=64, unroll_length=16, updates_per_epoch=16, min_replay=50, eval_every=20),
+    "smax": dict(num_envs=64, unroll_length=25, updates_per_epoch=40, batch_size=256, gamma=0.99,
+                 hidden=(256, 256), lr=1e-3, min_replay=50, max_replay=500, sample_rows="choice",
+                 target_entropy=0.5, eval_envs=256, eval_every=10),
+}
 
 
 # ----------------------------------------------------------------------------------------
@@ -473,27 +499,6 @@ def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces:
     return state, jax.tree.map(jnp.mean, info)
 
 
-class BatchedEnv(NamedTuple):
-    """`num_envs` environments behind one reset / step / action_mask, all batched."""
-    reset: Callable        # key -> (obs (E, N, obs_dim), state)
-    step: Callable         # key, state, actions (E, N, ...) -> (obs, state, done (E,), info)
-    action_mask: Callable  # state -> (E, N, n) bool, (E, N, 0) without a mask
-    is_jax: bool = True    # False: numpy on the host, stepped from a Python loop
-    world_state: Callable | None = None  # state -> (E, N, ws_dim), MAPPO's critic input
-
-
-def batched(env, num_envs):
-    """JAX envs are vmapped here; host (numpy) envs batch themselves via env.batched(num_envs)."""
-    if not env.is_jax:
-        return env.batched(num_envs)
-    world_state = getattr(env, "world_state", None)
-    return BatchedEnv(
-        reset=lambda key: jax.vmap(env.reset)(jax.random.split(key, num_envs)),
-        step=lambda key, s, a: jax.vmap(env.step)(jax.random.split(key, num_envs), s, a),
-        action_mask=jax.vmap(env.action_mask),
-        world_state=None if world_state is None else jax.vmap(world_state))
-
-
 class Runner(NamedTuple):
     env_state: Any
     obs: jax.Array         # (E, N, obs_dim)
@@ -635,6 +640,19 @@ def make_evaluate(env, config: Config, pieces: Pieces, num_envs, over_seeds=Fals
     return _EVALUATORS[cache_key]
 
 
+def policy(params, env, config: Config, pieces: Pieces | None = None):
+    """The deterministic actor commanded g*, as (key, obs (E, N, obs_dim)) -> numpy actions,
+    for a host env stepped from Python (Tag has no action mask), e.g. tag.evaluate_policy(env,
+    icrl.policy(params, env, config), key). pieces: ICRL's unless given (PPO: ppo.acting_pieces)."""
+    pieces = pieces or make_pieces(env, config)
+
+    def act(key, obs):
+        mask = jnp.zeros((*np.shape(obs)[:2], 0), bool)
+        return np.asarray(act_on_goal(params, key, jnp.asarray(obs), mask, pieces.g_star, config,
+                                      pieces.head, True, config.obs_columns).action)
+    return act
+
+
 def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None = None, num_envs=None):
     """Deterministic success rate on the commanded goal, e.g. evaluate(params, env, key)."""
     pieces = pieces or make_pieces(env, config)
@@ -669,14 +687,30 @@ def make_train(config: Config, env=None, **overrides):
 def train_seeds(config: Config, keys, env=None, **overrides):
     """Train one seed per key at once: each epoch's pieces are vmapped over a seed axis.
 
-    keys: (S, 2), e.g. jax.random.split(key, S). JAX envs only (a host env steps in
-    Python). Seed k computes what make_train(config, env, ...)(keys[k]) computes. Returns
-    params whose leaves have a leading seed axis, and metrics {name: (S, epochs) array}.
+    keys: (S, 2), e.g. jax.random.split(key, S). JAX envs only (a host env such as Tag steps
+    in Python, one seed at a time, and cannot be spread over devices). Seed k computes what
+    make_train(config, env, ...)(keys[k]) computes. With several local devices the seeds are
+    spread over them (place_seeds). Returns params whose leaves have a leading seed axis, and
+    metrics {name: (S, epochs) array}.
     """
+    return make_loop(config, env, overrides, over_seeds=True)(place_seeds(keys))
+
+
+def place_seeds(keys):
+    """Check keys (S, 2) and spread their seed axis over the local devices: a one-axis mesh
+    ("seed") with the keys sharded along it. jit follows the keys, so every seed's parameters,
+    buffer and envs live on its device; the constants are replicated. With one device the keys
+    stay as they are; a seed count the devices do not divide falls back to one device, and says so."""
     keys = jnp.asarray(keys)
     if keys.ndim != 2:
         raise ValueError(f"keys must be (S, 2), one PRNG key per seed, got shape {keys.shape}")
-    return make_loop(config, env, overrides, over_seeds=True)(keys)
+    devices = jax.local_devices()
+    if len(devices) > 1 and len(keys) % len(devices):
+        print(f"{len(keys)} seeds do not divide evenly over {len(devices)} devices: training on one device")
+    elif len(devices) > 1:
+        mesh = jax.sharding.Mesh(np.array(devices), ("seed",))
+        keys = jax.device_put(keys, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seed")))
+    return keys
 
 
 def split_keys(key, n, over_seeds):
@@ -689,7 +723,6 @@ def make_loop(config: Config, env, overrides, over_seeds):
     """The training loop, for one seed or (over_seeds) for a leading axis of seeds."""
     check_config(config)
     if env is None:
-        from minicrl.envs import make_env
         env = make_env(config.env)
     if over_seeds and not env.is_jax:
         raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "

@@ -81,10 +81,17 @@ def grid_episodes(env, params, key, config=icrl.Config(), pieces=None, episodes=
     return np.stack(np.divmod(cells, env.shape[1]), axis=-1), np.asarray(tr.episode_id[:length, 0, 0])
 
 
-def animate_grid(env, positions, episode, path=None, fps=4):
+def headline(fig, title):
+    """A figure-wide title above the frames' own (what was commanded, what happened)."""
+    if title is not None:
+        fig.suptitle(title, fontsize=7, wrap=True)
+
+
+def animate_grid(env, positions, episode, path=None, fps=4, title=None):
     """A GIF of agents (coloured dots) moving through walls (grey) to targets (stars).
     positions: (L, N, 2) cells; episode: (L,) the episode of each frame."""
     fig, ax = plt.subplots(figsize=(3.6, 3.6 * env.shape[0] / env.shape[1]))
+    headline(fig, title)
     ax.imshow(env.walls, cmap="Greys", vmin=0, vmax=1.3)
     ax.scatter(env.targets[:, 1], env.targets[:, 0], marker="*", s=260, color="gold", edgecolor="k")
     colors = matplotlib.colormaps["tab10"](np.arange(env.num_agents))
@@ -108,7 +115,7 @@ def animate_grid(env, positions, episode, path=None, fps=4):
 def tag_states(env, policy, key, steps=None):
     """Snapshots (tag.TagState, a batch of one arena) along `steps` env steps of `policy`
     (default: one episode). policy: (key, obs (1, N, obs_dim)) -> actions (1, N, 2), e.g.
-    tag.greedy_policy(env) or tag.icrl_policy(params, env, config)."""
+    tag.greedy_policy(env) or icrl.policy(params, env, config)."""
     import jax
     envs = env.batched(1)
     k_reset, key = jax.random.split(key)
@@ -121,13 +128,14 @@ def tag_states(env, policy, key, steps=None):
     return states
 
 
-def animate_tag(env, states, path=None, fps=10, max_frames=100, size=200):
+def animate_tag(env, states, path=None, fps=10, max_frames=100, size=200, title=None):
     """An animation of Tag frames rendered by env.render (predators red, prey green). At most
     `max_frames` frames, evenly spaced; `path` saves a GIF. In a notebook show it inline with
     IPython.display.HTML(animate_tag(...).to_jshtml())."""
     every = max(1, math.ceil(len(states) / max_frames))
     shown = states[::every]
     fig, ax = plt.subplots(figsize=(3.4, 3.4))
+    headline(fig, title)
     image = ax.imshow(env.render(shown[0], size=size))
     ax.set_xticks([]), ax.set_yticks([])
 
@@ -177,12 +185,13 @@ def battle_states(env, key, params=None, config=icrl.Config(), pieces=None):
     return jax.tree.map(lambda x: x[:length], states)
 
 
-def animate_battle(env, states, path=None, fps=4, max_frames=120):
+def animate_battle(env, states, path=None, fps=4, max_frames=120, title=None):
     """A battle as an animation, one frame per env step (at most max_frames), drawn by
     env.render. states: what battle_states returns. In a notebook, show it inline with
     IPython.display.HTML(anim.to_jshtml()); path="battle.gif" also saves it."""
     frames = min(len(states.t), max_frames)
     fig, ax = plt.subplots(figsize=(4, 4))
+    headline(fig, title)
     N = env.num_agents
 
     def frame(i):

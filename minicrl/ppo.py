@@ -35,6 +35,7 @@ import numpy as np
 import optax
 
 from minicrl import icrl
+from minicrl.envs import BatchedEnv, batched, make_env
 
 ALGOS = ("ippo", "mappo")
 
@@ -301,7 +302,7 @@ def acting_pieces(env) -> icrl.Pieces:
                        head=head, target_entropy=None, sample_batch=None, actor_loss=None)
 
 
-def critic_input(envs: icrl.BatchedEnv, runner: icrl.Runner, algo, columns):
+def critic_input(envs: BatchedEnv, runner: icrl.Runner, algo, columns):
     """What the critic sees now, (E, N, critic_dim): the observations' `columns` or the world state."""
     return icrl.network_view(runner.obs, columns) if algo == "ippo" else jnp.asarray(envs.world_state(runner.env_state))
 
@@ -317,7 +318,7 @@ def record(params, g_star, obs, x, mask, out, reward, done):
                       per_agent(reward.astype(jnp.float32)), per_agent(done))
 
 
-def rollout_step(envs: icrl.BatchedEnv, params, config: Config, setup: Setup, runner: icrl.Runner, key):
+def rollout_step(envs: BatchedEnv, params, config: Config, setup: Setup, runner: icrl.Runner, key):
     """All agents of all environments act on g* (icrl.act_on_goal); one env step."""
     k_act, k_env = jax.random.split(key)
     p = setup.pieces
@@ -380,9 +381,8 @@ def make_run(config: Config, env, algo, reward_fn, over_seeds=False) -> Run:
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
     if env is None:
-        from minicrl.envs import make_env
         env = make_env(config.env)
-    envs = icrl.batched(env, config.num_envs)
+    envs = batched(env, config.num_envs)
     if algo == "mappo" and envs.world_state is None:
         raise ValueError("algo='mappo' needs the env's world state for its centralised critic, and this "
                          "environment has no world_state(state) (host envs: BatchedEnv.world_state)")
@@ -391,7 +391,7 @@ def make_run(config: Config, env, algo, reward_fn, over_seeds=False) -> Run:
                          "seed by seed with make_train")
     icrl.network_obs_dim(env, config)                               # checks obs_columns
     setup = Setup(algo, env.action_spec.kind, reward_fn or goal_reward, acting_pieces(env))
-    probe = icrl.batched(env, 1)
+    probe = batched(env, 1)
     critic_dim = icrl.network_obs_dim(env, config) if algo == "ippo" else \
         np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
     spread = jax.vmap if over_seeds else (lambda f: f)               # over the seed axis
@@ -458,13 +458,11 @@ def train_seeds(config: Config, keys, env=None, algo="ippo", reward_fn=None):
     """Train one seed per key at once, each epoch's pieces vmapped over a seed axis (JAX envs).
 
     keys: (S, 2). Seed k computes what make_train(...)(keys[k]) computes; a time budget
-    (max_seconds) is shared by all seeds. Returns params with a leading seed axis and
-    metrics {name: (S, epochs) array}, as icrl.train_seeds.
+    (max_seconds) is shared by all seeds. Several local devices share the seeds out
+    (icrl.place_seeds). Returns params with a leading seed axis and metrics {name: (S, epochs)
+    array}, as icrl.train_seeds.
     """
-    keys = jnp.asarray(keys)
-    if keys.ndim != 2:
-        raise ValueError(f"keys must be (S, 2), one PRNG key per seed, got shape {keys.shape}")
-    return make_loop(config, env, algo, reward_fn, over_seeds=True)(keys)
+    return make_loop(config, env, algo, reward_fn, over_seeds=True)(icrl.place_seeds(keys))
 
 
 def evaluate(params, env, key, config: Config = Config(), num_envs=None):

@@ -183,7 +183,7 @@ def test_icrl_learns_to_tag_without_reward():
     for seed in (0, 1):
         config = icrl.Config(env="tag:tiny", seed=seed, **TINY_CONFIG)
         params, _ = icrl.make_train(config, env)(jax.random.PRNGKey(seed))
-        learned = tag.evaluate_policy(env, tag.icrl_policy(params, env, config), jax.random.PRNGKey(7), 256)
+        learned = tag.evaluate_policy(env, icrl.policy(params, env, config), jax.random.PRNGKey(7), 256)
         print(f"seed {seed}: ICRL {learned['tags_per_episode']:.2f} tags per episode, random {random_tags:.3f}")
         assert learned["tags_per_episode"] >= 10 * random_tags, (seed, learned, random_tags)
 

@@ -13,17 +13,44 @@ and, for JAX environments (jit- and vmap-able, one environment per call):
 info["success"] is True at the step that ends an episode which reached the goal;
 info["goal_reached"] (the baselines' sparse reward) is True at every step whose achieved
 goal counts as the commanded goal (for the grids it equals info["success"]). Host
-(numpy) environments instead offer batched(num_envs) -> icrl.BatchedEnv with the same
+(numpy) environments instead offer batched(num_envs) -> BatchedEnv with the same
 functions batched (world_state where they have one; keys arrive as JAX keys: seed numpy
 from them). m_g is always a JAX function of the joint observation, also for host
 environments: the loop vmaps it.
+
+The contract lives here, with the envs: no module of minicrl/envs imports a learner.
 """
-from typing import NamedTuple
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
 
 
 class ActionSpec(NamedTuple):
     kind: str   # "discrete" or "continuous"
     size: int   # number of actions, or action dimensions
+
+
+class BatchedEnv(NamedTuple):
+    """`num_envs` environments behind one reset / step / action_mask, all batched."""
+    reset: Callable        # key -> (obs (E, N, obs_dim), state)
+    step: Callable         # key, state, actions (E, N, ...) -> (obs, state, done (E,), info)
+    action_mask: Callable  # state -> (E, N, n) bool, (E, N, 0) without a mask
+    is_jax: bool = True    # False: numpy on the host, stepped from a Python loop
+    world_state: Callable | None = None  # state -> (E, N, ws_dim), MAPPO's critic input
+
+
+def batched(env, num_envs):
+    """JAX envs are vmapped here; host (numpy) envs batch themselves via env.batched(num_envs)."""
+    if not env.is_jax:
+        return env.batched(num_envs)
+    world_state = getattr(env, "world_state", None)
+    return BatchedEnv(
+        reset=lambda key: jax.vmap(env.reset)(jax.random.split(key, num_envs)),
+        step=lambda key, s, a: jax.vmap(env.step)(jax.random.split(key, num_envs), s, a),
+        action_mask=jax.vmap(env.action_mask),
+        world_state=None if world_state is None else jax.vmap(world_state))
 
 
 def make_env(name: str, **kwargs):

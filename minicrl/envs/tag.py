@@ -61,7 +61,7 @@ import numpy as np
 import pymunk
 import pymunk.batch
 
-from minicrl.envs import ActionSpec
+from minicrl.envs import ActionSpec, BatchedEnv
 
 UNSEEN_DISTANCE = 5.0   # m_g when no predator sees the prey: more than any seen distance (1.5)
 PREDATOR, PREY, OBSTACLE, WALL = 1, 2, 3, 4     # pymunk collision types
@@ -168,12 +168,11 @@ class TagEnv:
         return img
 
     def batched(self, num_envs, one_space=True):
-        """`num_envs` arenas behind icrl.BatchedEnv; one_space=False gives each arena its own
+        """`num_envs` arenas behind BatchedEnv; one_space=False gives each arena its own
         Space (for the benchmark; the same numpy code otherwise)."""
-        from minicrl import icrl
         world = TagWorld(self, num_envs, one_space)
-        return icrl.BatchedEnv(world.reset, world.step, world.action_mask, is_jax=False,
-                               world_state=self.world_state)
+        return BatchedEnv(world.reset, world.step, world.action_mask, is_jax=False,
+                          world_state=self.world_state)
 
 
 class TagState(NamedTuple):
@@ -443,18 +442,6 @@ def greedy_policy(env: TagEnv):
 def random_policy(env: TagEnv):
     """Uniform actions in [-1, 1]^2."""
     return lambda key, obs: numpy_rng(key).uniform(-1, 1, (*np.shape(obs)[:2], 2))
-
-
-def icrl_policy(params, env: TagEnv, config):
-    """ICRL's deterministic actor commanded g* = 0 (the mean action, as in icrl.evaluate)."""
-    from minicrl import icrl
-    pieces = icrl.make_pieces(env, config)
-
-    def policy(key, obs):
-        mask = jnp.zeros((*np.shape(obs)[:2], 0), bool)
-        return np.asarray(icrl.act_on_goal(params, key, jnp.asarray(obs), mask, pieces.g_star,
-                                           config, pieces.head, True, config.obs_columns).action)
-    return policy
 
 
 def evaluate_policy(env: TagEnv, policy, key, num_envs=256):
