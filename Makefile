@@ -4,8 +4,11 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
-# Headless and CPU-only, so the same commands work on a laptop, a server and CI.
-RUN    := MPLBACKEND=Agg JAX_PLATFORMS=cpu
+# Headless and CPU-only, so the same commands work on a laptop, a server and CI. On a GPU
+# machine (pip install -e ".[cuda]"), `make lab JAX_PLATFORMS=` or `make demo JAX_PLATFORMS=`
+# lets JAX pick the GPU; make test always runs on the CPU.
+JAX_PLATFORMS ?= cpu
+RUN    := MPLBACKEND=Agg JAX_PLATFORMS=$(JAX_PLATFORMS)
 
 .PHONY: install demo test lab bench figures clean workspace grade handout
 
@@ -32,10 +35,10 @@ TEST_XLA     := JAX_DISABLE_MOST_OPTIMIZATIONS=1 XLA_FLAGS=--xla_cpu_use_fusion_
 
 test: $(STAMP)
 	rm -rf .pytest_cache/xla
-	$(RUN) MINICRL_FAST=1 $(TEST_XLA) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
+	MPLBACKEND=Agg JAX_PLATFORMS=cpu MINICRL_FAST=1 $(TEST_XLA) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
 
 lab: $(STAMP)
-	$(VENV)/bin/jupyter lab notebooks
+	JAX_PLATFORMS=$(JAX_PLATFORMS) $(VENV)/bin/jupyter lab notebooks
 
 bench: $(STAMP)
 	$(RUN) $(PY) benchmarks/grid.py

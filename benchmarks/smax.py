@@ -5,6 +5,8 @@ and the sparse-reward baselines after a fixed CPU budget. Prints `name: value` l
     python benchmarks/smax.py --no-throughput --no-behaviour --learning \
         --engines smax jaxmarl --algos ippo --variants "" nobits --budget 450 --seeds 0 1 2 3
     python benchmarks/smax.py --merge              # the learning lines of every run so far
+    python benchmarks/smax.py --no-throughput --no-behaviour --sweep --learning-maps 2s3z \
+        --algos ippo --budget 450                  # the baselines' sweep (SWEEP), seed 0
 
 Learning: each stem (see parse_stem) trains on each seed in turn for --budget seconds of
 wall time (the held-out seeds 10, 11, 12 unless told), each run into its own file under
@@ -41,6 +43,7 @@ import argparse
 import contextlib
 import dataclasses
 import io
+import itertools
 import json
 import math
 import pathlib
@@ -190,21 +193,7 @@ def behaviour(engines, map_name, episodes, length=102):
 
 
 # ---- learning: ICRL and the sparse-reward baselines after the same CPU budget ---------------
-# The knobs chosen for SMAX-lite 3m on 2 CPU cores. Replay ratio ~2 (40 x 256 samples per
-# 64 x 25 x 3 agent steps). sample_rows="choice" keeps dead allies (who can only stop) out of
-# the batch: with them, alpha steered the *mean* entropy to its target while living allies
-# stayed near uniform, and the best evaluation in 10 loaded minutes was 0.39 (0.74 without).
-# lr 1e-3 (not the paper's 3e-4) lets alpha fall within minutes: first wins after ~140k env
-# steps, last three evaluations 0.70, 0.79, 0.68 in the same budget. target_entropy 0.5 nats
-# (the default is 0.5 ln 8 = 1.04): with it the stochastic training win rate no longer lags
-# the deterministic one by ~0.3, and one seed on one core ended at 0.85 (best 0.90) after 14
-# min, against 0.76-0.77 before (SPEC's prototype lessons name this knob).
-# Tuning seeds: 0 and 1. Every choice above was made on runs of seeds 0 and 1 (target_entropy
-# on both), so the figures a target is judged on use seeds 10, 11 and 12 (--seeds).
-ICRL_SMAX = dict(
-    num_envs=64, unroll_length=25, updates_per_epoch=40, batch_size=256, gamma=0.99,
-    hidden=(256, 256), lr=1e-3, min_replay=50, max_replay=500, sample_rows="choice",
-    target_entropy=0.5, eval_envs=256, eval_every=10)
+ICRL_SMAX = icrl.PRESETS["smax"]   # ICRL's SMAX-lite settings and their tuning seeds: see there
 
 
 # ---- IPPO's first policy on both engines ------------------------------------------------
@@ -259,8 +248,8 @@ def parse_stem(stem):
     return engine, map_name, algo, "nobits" in flags, "endbattle" in flags
 
 
-def stem_setup(stem, seed, budget):
-    """The env and config of one stem's run: (env, config)."""
+def stem_setup(stem, seed, budget, **overrides):
+    """The env and config of one stem's run: (env, config); overrides change a baseline's config."""
     from minicrl import ppo
     engine, map_name, algo, nobits, endbattle = parse_stem(stem)
     env = make_env(f"{engine}:{map_name}", dead_bits=not (nobits and algo != "icrl"),
@@ -271,15 +260,15 @@ def stem_setup(stem, seed, budget):
         return env, icrl.Config(env=f"{engine}:{map_name}", obs_columns=view, **common, **ICRL_SMAX)
     # the baselines' tuned settings are SMAX-lite's (ppo.TUNED), on both engines
     config = ppo.tuned_config(f"smax:{map_name}", algo, eval_envs=256, eval_every=PPO_EVAL_EVERY, **common)
-    return env, dataclasses.replace(config, env=f"{engine}:{map_name}")
+    return env, dataclasses.replace(config, env=f"{engine}:{map_name}", **overrides)
 
 
-def train_run(stem, seed, budget):
+def train_run(stem, seed, budget, **overrides):
     """One run of a stem: (env, config, run), run = {seed, wall_time, env_steps, win_rate,
     train_win_rate} per evaluation and first_train_win, the env steps at the first won
     training battle (None: none)."""
     from minicrl import ppo
-    env, config = stem_setup(stem, seed, budget)
+    env, config = stem_setup(stem, seed, budget, **overrides)
     algo = parse_stem(stem)[2]
     train = icrl.make_train(config, env) if algo == "icrl" else ppo.make_train(config, env, algo=algo)
     _, m = train(jax.random.PRNGKey(seed))
@@ -318,20 +307,58 @@ def run_file(runs_dir, stem, seed):
     return runs_dir / f"{stem}_seed{seed}.json"
 
 
+def save_run(path, stem, seed, budget, **overrides):
+    """Train one run and write it, with its config, commit and jaxmarl version, to `path`."""
+    env, config, run = train_run(stem, seed, budget, **overrides)
+    config = {**dataclasses.asdict(config), "dead_bits": env.dead_bits, "end": env.end}
+    record = {"stem": stem, "budget_s": budget, "config": config,
+              "commit": commit_id(), "jaxmarl_version": jaxmarl_version(), "run": run}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(record, indent=1))
+    print(f"{stem}_seed{seed}_win_rate: {final_score(run['win_rate']):.3f}", flush=True)
+
+
 def learning(stems, seeds, budget, runs_dir):
     """Train every stem on every seed, one after another, each run into its own file (so that
-    processes on other cores never write the same file); then merge."""
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    for stem in stems:
-        parse_stem(stem)
+    processes on other cores never write the same file); a run whose file exists is kept."""
     for stem in stems:
         for seed in seeds:
-            env, config, run = train_run(stem, seed, budget)
-            config = {**dataclasses.asdict(config), "dead_bits": env.dead_bits, "end": env.end}
-            record = {"stem": stem, "budget_s": budget, "config": config,
-                      "commit": commit_id(), "jaxmarl_version": jaxmarl_version(), "run": run}
-            run_file(runs_dir, stem, seed).write_text(json.dumps(record, indent=1))
-            print(f"{stem}_seed{seed}_win_rate: {final_score(run['win_rate']):.3f}", flush=True)
+            if not run_file(runs_dir, stem, seed).exists():
+                save_run(run_file(runs_dir, stem, seed), stem, seed, budget)
+
+
+# The baselines' pre-declared sweep on a map (its tuning seed: 0, never a reported one); the
+# best setting by final win rate goes into ppo.TUNED by hand. Ties go to the higher best
+# evaluation, then to the earlier first training win.
+SWEEP = {"ent_coef": (0.0, 0.01), "lr": (3e-4, 1e-3)}
+
+
+def sweep_file(runs_dir, map_name, algo, ent_coef, lr, seed):
+    return runs_dir / "sweep" / f"smax_{map_name}_{algo}_ent{ent_coef}_lr{lr}_seed{seed}.json"
+
+
+def sweep(map_name, algos, seeds, budget, runs_dir):
+    """Train every setting of SWEEP for each baseline (runs kept, as in learning), then print
+    smax_<map>_<algo>_sweep_ent<e>_lr<l>_win_rate and smax_<map>_<algo>_sweep_best."""
+    for algo in algos:
+        for ent_coef, lr in itertools.product(*SWEEP.values()):
+            for seed in seeds:
+                path = sweep_file(runs_dir, map_name, algo, ent_coef, lr, seed)
+                if not path.exists():
+                    save_run(path, f"smax_{map_name}_{algo}", seed, budget, ent_coef=ent_coef, lr=lr)
+        table = {}
+        for ent_coef, lr in itertools.product(*SWEEP.values()):
+            runs = [json.loads(sweep_file(runs_dir, map_name, algo, ent_coef, lr, seed).read_text())["run"]
+                    for seed in seeds]
+            final = float(np.median([final_score(r["win_rate"]) for r in runs]))
+            best = float(np.median([max(r["win_rate"]) for r in runs]))
+            first = float(np.median([math.inf if r["first_train_win"] is None else r["first_train_win"]
+                                     for r in runs]))
+            table[ent_coef, lr] = (final, best, -first)
+            print(f"smax_{map_name}_{algo}_sweep_ent{ent_coef}_lr{lr}_win_rate: {final:.3f} "
+                  f"(best evaluation {best:.3f}, first training win at {first:.0f} env steps)")
+        ent_coef, lr = max(table, key=table.get)
+        print(f"smax_{map_name}_{algo}_sweep_best: ent_coef {ent_coef} lr {lr}", flush=True)
 
 
 def merge(runs_dir, out):
@@ -393,10 +420,12 @@ def main():
                         help="stem suffixes: '' (as shipped), nobits, endbattle, nobits_endbattle")
     parser.add_argument("--stems", nargs="*", help="train these stems (instead of the product of "
                         "--engines, --learning-maps, --algos and --variants)")
-    parser.add_argument("--seeds", nargs="*", type=int, default=[10, 11, 12],
-                        help="the held-out seeds (10, 11, 12) unless told")
+    parser.add_argument("--seeds", nargs="*", type=int, default=None,
+                        help="--learning: the held-out seeds 10, 11, 12; --sweep: the tuning seed 0")
     parser.add_argument("--budget", type=float, default=900.0, help="CPU seconds per run")
     parser.add_argument("--runs-dir", type=pathlib.Path, default=pathlib.Path("benchmarks/results/smax_runs"))
+    parser.add_argument("--sweep", action="store_true",
+                        help="the baselines' pre-declared sweep (SWEEP) on --learning-maps, --algos ippo mappo")
     parser.add_argument("--merge", action="store_true",
                         help="merge --runs-dir into --out and print the learning lines (no training)")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("benchmarks/results/smax.json"))
@@ -430,8 +459,11 @@ def main():
         if args.first_update:
             first_update_lengths(map_name, [e.name for e in engines], args.episodes)
     if args.learning:
-        learning(stems, args.seeds, args.budget, args.runs_dir)
+        learning(stems, args.seeds or [10, 11, 12], args.budget, args.runs_dir)
         report(merge(args.runs_dir, args.out))
+    if args.sweep:
+        for map_name in args.learning_maps:
+            sweep(map_name, [a for a in args.algos if a != "icrl"], args.seeds or [0], args.budget, args.runs_dir)
 
 if __name__ == "__main__":
     main()

@@ -2,10 +2,12 @@
 
     python -m minicrl train   --env grid:switches --seed 0 --out runs/x [--algo icrl|ippo|mappo]
     python -m minicrl eval    --env grid:switches --params runs/x/params.npz [--algo ...]
-    python -m minicrl demo    --out runs/demo
+    python -m minicrl demo    --out runs/demo   [--env tag:3 --goal each|team | --env smax:3m]
     python -m minicrl compare --env grid:switches --algos icrl ippo --seeds 3 --seconds 120
 
 ippo and mappo are the paper's baselines (minicrl.ppo), trained on the sparse goal reward.
+ICRL trains with the env family's settings (icrl.PRESETS); a demo trains DEMO_EPOCHS epochs
+and writes curve.png and episode.gif, the first evaluation episode of the fixed DEMO_KEY.
 """
 from __future__ import annotations
 
@@ -22,13 +24,23 @@ from minicrl import icrl, ppo
 from minicrl.envs import make_env
 
 DEMO_ENV = "grid:switches"  # two agents learn to hold both switches at once, in about a minute
+# A demo's budget in epochs, per env family (None: Config's 300), so that its result does not
+# depend on the machine; the closing note of the demos issue gives the times and results.
+DEMO_EPOCHS = {"grid": None, "tag": 1200, "smax": 400}
+DEMO_KEY = 1            # the evaluation episode a demo animates: the first of this key, never a chosen one
 ALGOS = ("icrl", *ppo.ALGOS)
 
 
+def family(env_name):
+    return env_name.split(":")[0]
+
+
 def make_config(algo, env_name, seed=0, **changes):
-    """ICRL's Config, or PPO's with the sweep's settings for this env (ppo.TUNED); checked."""
+    """ICRL's Config with its family's PRESETS, or PPO's with the sweep's settings for this
+    env (ppo.TUNED); checked."""
     if algo == "icrl":
-        config = dataclasses.replace(icrl.Config(env=env_name, seed=seed), **changes)
+        preset = icrl.PRESETS.get(family(env_name), {})
+        config = dataclasses.replace(icrl.Config(env=env_name, seed=seed, **preset), **changes)
         icrl.check_config(config)
     else:
         config = ppo.tuned_config(env_name, algo, seed=seed, **changes)
@@ -41,13 +53,41 @@ def without_nan(values):
     return [None if isinstance(v, float) and math.isnan(v) else v for v in np.asarray(values).tolist()]
 
 
-def run_training(config, algo, out: pathlib.Path, animate: bool):
-    """Train, then write metrics.json, params.npz, curve.png (and episode.gif)."""
+def write_episode(env, params, config, path):
+    """The first evaluation episode of DEMO_KEY as a GIF (capped frames), titled with what was
+    commanded and what happened. -> that title."""
+    from minicrl import plots
+
+    key = jax.random.PRNGKey(DEMO_KEY)
+    name = config.env
+    if family(name) == "grid":
+        positions, episode = plots.grid_episodes(env, params, key, config)
+        title = f"ICRL on {name}, commanded g*: the first {int(episode[-1]) + 1} evaluation episodes"
+        plots.animate_grid(env, positions, episode, path, title=title)
+    elif family(name) == "tag":                 # one step fewer: the next would reset the arena
+        states = plots.tag_states(env, icrl.policy(params, env, config), key, steps=env.episode_limit - 1)
+        tags = int(states[-1].episode_tags[0])
+        title = f"ICRL on {name}, commanded g* = 0 (a predator on the prey): {tags} tags in this episode"
+        plots.animate_tag(env, states, path, max_frames=100, title=title)
+    else:
+        states = plots.battle_states(env, key, params, config)
+        alive = states.health[-1] > 0
+        won = not alive[env.num_agents:].any() and alive[:env.num_agents].any()
+        title = (f"ICRL on {name}, commanded g* = 0 (no enemy health left): "
+                 f"{'won' if won else 'not won'} in {len(states.t)} steps")
+        plots.animate_battle(env, states, path, title=title)
+    return title
+
+
+def run_training(config, algo, out: pathlib.Path, animate: bool, goal="team"):
+    """Train, then write metrics.json, params.npz, curve.png (and episode.gif). goal="each"
+    trains Tag with one goal per predator (TagEnv.predator_distances), "team" with env.m_g."""
     from minicrl import plots
 
     out.mkdir(parents=True, exist_ok=True)
     env = make_env(config.env)
-    train = icrl.make_train(config, env) if algo == "icrl" else ppo.make_train(config, env, algo)
+    overrides = {"m_g": env.predator_distances} if goal == "each" else {}
+    train = icrl.make_train(config, env, **overrides) if algo == "icrl" else ppo.make_train(config, env, algo)
     params, metrics = train(jax.random.PRNGKey(config.seed))
     icrl.save(out / "params.npz", params)
     clean = {k: without_nan(vs) for k, vs in metrics.items()}
@@ -55,13 +95,18 @@ def run_training(config, algo, out: pathlib.Path, animate: bool):
                                                   "metrics": clean}))
     plots.learning_curve(metrics, out / "curve.png", title=f"{algo.upper()} on {config.env}")
     written = [out / "metrics.json", out / "params.npz", out / "curve.png"]
-    if animate and config.env.startswith("grid:"):
-        positions, episode = plots.grid_episodes(env, params, jax.random.PRNGKey(config.seed + 1), config)
-        plots.animate_grid(env, positions, episode, out / "episode.gif")
+    if animate:
+        print(f"episode.gif: {write_episode(env, params, config, out / 'episode.gif')}")
         written.append(out / "episode.gif")
     final = [v for v in metrics["eval_success"] if not math.isnan(v)][-1]
-    print(f"final evaluation success {final:.2f} after {metrics['env_steps'][-1]} env steps "
+    what = "win rate" if family(config.env) == "smax" else "success"
+    print(f"final evaluation {what} {final:.2f} after {metrics['env_steps'][-1]} env steps "
           f"and {metrics['wall_time'][-1]:.0f} s")
+    if family(config.env) == "tag" and algo == "icrl":
+        from minicrl.envs import tag
+        scores = tag.evaluate_policy(env, icrl.policy(params, env, config), jax.random.PRNGKey(DEMO_KEY))
+        print(f"tags per episode {scores['tags_per_episode']:.2f} (256 evaluation episodes; "
+              f"{scores['episodes_with_tag']:.2f} of them with a tag)")
     for path in written:
         print(f"wrote {path}")
 
@@ -112,6 +157,8 @@ def main(argv=None):
         p.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs") / name)
         if name == "train":
             p.add_argument("--algo", choices=ALGOS, default="icrl", help="ICRL or a sparse-reward baseline")
+        p.add_argument("--goal", choices=("each", "team"), default=None,
+                       help="Tag's goal map: one goal per predator (each, the default) or the team's m_g")
     p = sub.add_parser("eval", help="deterministic success rate of saved parameters")
     p.add_argument("--env", default=DEMO_ENV)
     p.add_argument("--params", type=pathlib.Path, required=True)
@@ -143,9 +190,16 @@ def main(argv=None):
                 raise ValueError(f"compare trains seeds vmapped and needs a JAX env; {args.env} steps "
                                  f"on the host: use train --seed for each seed")
         else:
-            changes = {} if args.epochs is None else {"num_epochs": args.epochs}
+            epochs = args.epochs or (DEMO_EPOCHS.get(family(args.env)) if args.command == "demo" else None)
+            changes = {} if epochs is None else {"num_epochs": epochs}
             algo = getattr(args, "algo", "icrl")
             config = make_config(algo, args.env, args.seed, **changes)
+            if args.goal is not None and family(args.env) != "tag":
+                raise ValueError(f"--goal chooses Tag's goal map; {args.env} has one goal map")
+            goal = args.goal or ("each" if family(args.env) == "tag" and algo == "icrl" else "team")
+            if family(args.env) == "tag":
+                print(f"goal map: {'one goal per predator' if goal == 'each' else 'the team m_g'} "
+                      f"(--goal {goal})")
     except (ValueError, OSError) as error:
         parser.exit(2, f"error: {error}\n")
     if args.command == "eval":
@@ -153,7 +207,7 @@ def main(argv=None):
     elif args.command == "compare":
         run_compare(args.env, args.algos, args.seeds, configs, args.out)
     else:
-        run_training(config, algo, args.out, animate=args.command == "demo")
+        run_training(config, algo, args.out, animate=args.command == "demo", goal=goal)
 
 
 if __name__ == "__main__":

@@ -53,6 +53,21 @@ def test_compare_draws_seed_bands_and_scores(tmp_path):
     assert len(saved["ippo"]["eval_success"]) == 2 and len(saved["ippo"]["eval_success"][0]) == 2
 
 
+@pytest.mark.parametrize("env, outcome", [("grid:maze", "evaluation episodes"),
+                                          ("tag:tiny", "tags in this episode"),
+                                          ("smax:tiny", "won in")])
+def test_demo_on_every_env_family_writes_a_curve_and_an_episode(tmp_path, env, outcome):
+    out = tmp_path / "demo"
+    result = minicrl("demo", "--env", env, "--epochs", "3", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    for name in ("curve.png", "episode.gif", "params.npz"):
+        assert (out / name).stat().st_size > 0, f"{name} missing"
+    titles = [line for line in result.stdout.splitlines() if line.startswith("episode.gif:")]
+    assert len(titles) == 1 and "commanded g*" in titles[0] and outcome in titles[0], result.stdout
+    if env.startswith("tag:"):
+        assert "one goal per predator (--goal each)" in result.stdout and "tags per episode" in result.stdout
+
+
 @pytest.mark.parametrize("args, words", [
     (("train", "--env", "grid:nope"), ["unknown environment", "grid:maze"]),
     (("train", "--env", "grid:maze", "--epochs", "-1"), ["num_epochs"]),
@@ -60,6 +75,7 @@ def test_compare_draws_seed_bands_and_scores(tmp_path):
     (("train", "--algo", "sac"), ["--algo", "ippo", "mappo"]),
     (("train", "--algo", "ippo", "--epochs", "0"), ["num_epochs"]),
     (("compare", "--seeds", "0"), ["--seeds"]),
+    (("demo", "--env", "grid:maze", "--goal", "each"), ["--goal", "Tag"]),
 ])
 def test_bad_arguments_fail_with_a_sentence(args, words):
     result = minicrl(*args)

@@ -353,7 +353,8 @@ def run_exercise(test_file, impls, nodeids=None, test_limit=300.0, learning_limi
         spec_path = workdir / f"spec{attempt}.json"
         spec_path.write_text(json.dumps(spec))
         out_path, results_path = workdir / f"out{attempt}.txt", pathlib.Path(spec["results"])
-        env = {**CHILD_ENV, **os.environ,
+        env = {**CHILD_ENV, **os.environ, "JAX_PLATFORMS": "cpu",   # always: on a GPU machine each
+               # child would preallocate most of the GPU's memory, and parallel children collide
                "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
         cmd = [sys.executable, "-m", "pytest", str(test_file), "-q", "-p", "no:cacheprovider",
                "--no-header", "-o", "addopts=", "--timeout=0", f"--grading-child={spec_path}"]
