@@ -1,23 +1,28 @@
 """SMAX-lite against JaxMARL's SMAX: speed, scripted behaviour and (with --learning) ICRL
-and the sparse-reward baselines after a fixed CPU budget. Prints `name: value` lines.
+and the sparse-reward baselines after a fixed wall-clock budget. Prints `name: value` lines.
 
     python benchmarks/smax.py                      # throughput and behaviour, 3m and 2s3z
-    python benchmarks/smax.py --no-throughput --no-behaviour --learning \
-        --engines smax jaxmarl --algos ippo --variants "" nobits --budget 450 --seeds 0 1 2 3
+    python benchmarks/smax.py --no-throughput --no-behaviour --learning --budget 900 \
+        --stems smax_3m_icrl smax_3m_ippo                  # the comparison, seeds 10, 11, 12
     python benchmarks/smax.py --merge              # the learning lines of every run so far
+    python benchmarks/smax.py --no-throughput --no-behaviour --learning --engines smax jaxmarl \
+        --algos ippo --variants "" nobits endbattle nobits_endbattle --budget 450 --seeds 0 1 2 3 \
+        --runs-dir benchmarks/results/smax_runs/cause --out benchmarks/results/smax_cause.json
     python benchmarks/smax.py --no-throughput --no-behaviour --sweep --learning-maps 2s3z \
         --algos ippo --budget 450                  # the baselines' sweep (SWEEP), seed 0
 
 Learning: each stem (see parse_stem) trains on each seed in turn for --budget seconds of
 wall time (the held-out seeds 10, 11, 12 unless told), each run into its own file under
 --runs-dir, so that one process per core (taskset -c K) never writes another's file.
---merge gathers them into benchmarks/results/smax.json, {stem: {budget_s, config, commit,
-jaxmarl_version, runs: [{seed, wall_time, env_steps, win_rate, train_win_rate,
-first_train_win}]}} (per evaluation: 256 greedy battles, and the training battles' win rate
-since the last one), and prints <stem>_win_rate (the median over seeds of each run's mean
-of its last 3 evaluations), <stem>_seed<k>_win_rate, <stem>_env_steps_to_first_train_win
-(median; inf when most runs never win) and ICRL's probability of improvement over each
-baseline on the same map.
+--merge gathers them into benchmarks/results/smax.json, the held-out comparison (another
+study, such as the cause study above, keeps its own --runs-dir and --out): {stem:
+{budget_s, config, commit, jaxmarl_version, runs: [{seed, wall_time, env_steps, win_rate,
+train_win_rate, first_train_win}]}} (per evaluation: 256 greedy battles, and the training
+battles' win rate since the last one), and prints <stem>_win_rate (the median over seeds
+of each run's mean of its last 3 evaluations), <stem>_seed<k>_win_rate,
+<stem>_env_steps_to_first_train_win (median; inf when most runs never win),
+<stem>_seeds_with_a_train_win, <stem>_env_steps (median at the end), and ICRL's probability
+of improvement over each baseline on the same engine and map.
 
 Throughput: env steps per second with random valid actions, the policy and env.step inside
 one jit-compiled lax.scan over vmapped environments (a reset is computed on every step in
@@ -192,16 +197,12 @@ def behaviour(engines, map_name, episodes, length=102):
                 print(f"{e.name}_{map_name}_{policy_name}_unfinished_fraction: {1 - finished:.3f}")
 
 
-# ---- learning: ICRL and the sparse-reward baselines after the same CPU budget ---------------
-ICRL_SMAX = icrl.PRESETS["smax"]   # ICRL's SMAX-lite settings and their tuning seeds: see there
-
-
 # ---- IPPO's first policy on both engines ------------------------------------------------
 def first_update_lengths(map_name, engines, episodes, seed=0):
     """Episode lengths and wins of one stochastic IPPO policy, after its first update, on each
     engine: the policy trains one epoch on SMAX-lite; both engines then run it from reset,
-    with JaxMARL's observation and ending (dead_bits=False, end="battle"), so that the two
-    count the same steps. Prints <engine>_<map>_ippo_first_update_{win_rate, episode_length_p10,
+    with JaxMARL's observation and ending (dead_bits=False, end="battle"), so that a battle
+    lasts the same steps in both; only a time-out differs (100 steps against 101). Prints <engine>_<map>_ippo_first_update_{win_rate, episode_length_p10,
     _p50, _p90}."""
     from minicrl import ppo
     config = ppo.tuned_config(f"smax:{map_name}", "ippo", seed=seed, num_epochs=1, verbose=False)
@@ -229,6 +230,7 @@ def first_update_lengths(map_name, engines, episodes, seed=0):
 #   endbattle  the episode ends at the battle, as JaxMARL's own (end="battle"); not for ICRL,
 #            whose buffer must store the winning observation
 ENGINES, ALGOS = ("smax", "jaxmarl"), ("icrl", "ippo", "mappo")
+ICRL_SMAX = icrl.PRESETS["smax"]   # ICRL's SMAX-lite settings and their tuning seeds: see there
 FLAGS = ("nobits", "endbattle")
 PPO_EVAL_EVERY = 16   # epochs of 1,024 env steps: an evaluation every ~16k env steps, as ICRL_SMAX's
 
@@ -249,7 +251,7 @@ def parse_stem(stem):
 
 
 def stem_setup(stem, seed, budget, **overrides):
-    """The env and config of one stem's run: (env, config); overrides change a baseline's config."""
+    """The env and config of one stem's run: (env, config), with `overrides` of its config."""
     from minicrl import ppo
     engine, map_name, algo, nobits, endbattle = parse_stem(stem)
     env = make_env(f"{engine}:{map_name}", dead_bits=not (nobits and algo != "icrl"),
@@ -257,7 +259,8 @@ def stem_setup(stem, seed, budget, **overrides):
     common = dict(seed=seed, num_epochs=10**7, max_seconds=budget, verbose=True)
     if algo == "icrl":
         view = env.columns_without_bits if nobits else None
-        return env, icrl.Config(env=f"{engine}:{map_name}", obs_columns=view, **common, **ICRL_SMAX)
+        config = icrl.Config(env=f"{engine}:{map_name}", obs_columns=view, **common, **ICRL_SMAX)
+        return env, dataclasses.replace(config, **overrides)
     # the baselines' tuned settings are SMAX-lite's (ppo.TUNED), on both engines
     config = ppo.tuned_config(f"smax:{map_name}", algo, eval_envs=256, eval_every=PPO_EVAL_EVERY, **common)
     return env, dataclasses.replace(config, env=f"{engine}:{map_name}", **overrides)
@@ -392,13 +395,17 @@ def report(merged):
         first = [math.inf if r["first_train_win"] is None else r["first_train_win"] for r in runs]
         print(f"{stem}_env_steps_to_first_train_win: {np.median(first):.0f}"
               if np.isfinite(np.median(first)) else f"{stem}_env_steps_to_first_train_win: inf")
-    pairs = [("icrl", "ippo"), ("icrl", "mappo"), ("icrl_nobits", "ippo")]
-    for map_name in dict.fromkeys(parse_stem(s)[1] for s in merged):
+        print(f"{stem}_seeds_with_a_train_win: {np.isfinite(first).sum()}")
+        print(f"{stem}_env_steps: {np.median([r['env_steps'][-1] for r in runs]):.0f}")
+    # ICRL with bits against each baseline with bits; ICRL whose networks see no bits against
+    # IPPO with them, and against IPPO without them (the same observation for both networks)
+    pairs = [("icrl", "ippo"), ("icrl", "mappo"), ("icrl_nobits", "ippo"), ("icrl_nobits", "ippo_nobits")]
+    for prefix in dict.fromkeys("_".join(parse_stem(s)[:2]) for s in merged):   # engine_map
         for mine, theirs in pairs:
-            a, b = f"smax_{map_name}_{mine}", f"smax_{map_name}_{theirs}"
+            a, b = f"{prefix}_{mine}", f"{prefix}_{theirs}"
             if a in scores and b in scores:
                 p, lo, hi = probability_of_improvement(scores[a], scores[b])
-                name = f"smax_{map_name}_{mine}_vs_{theirs}_prob_improvement"
+                name = f"{prefix}_{mine}_vs_{theirs}_prob_improvement"
                 print(f"{name}: {p:.3f}\n{name}_lo: {lo:.3f}\n{name}_hi: {hi:.3f}")
 
 
@@ -422,7 +429,7 @@ def main():
                         "--engines, --learning-maps, --algos and --variants)")
     parser.add_argument("--seeds", nargs="*", type=int, default=None,
                         help="--learning: the held-out seeds 10, 11, 12; --sweep: the tuning seed 0")
-    parser.add_argument("--budget", type=float, default=900.0, help="CPU seconds per run")
+    parser.add_argument("--budget", type=float, default=900.0, help="wall-clock seconds per run")
     parser.add_argument("--runs-dir", type=pathlib.Path, default=pathlib.Path("benchmarks/results/smax_runs"))
     parser.add_argument("--sweep", action="store_true",
                         help="the baselines' pre-declared sweep (SWEEP) on --learning-maps, --algos ippo mappo")

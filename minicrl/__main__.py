@@ -25,14 +25,17 @@ from minicrl.envs import make_env
 
 DEMO_ENV = "grid:switches"  # two agents learn to hold both switches at once, in about a minute
 # A demo's budget in epochs, per env family (None: Config's 300), so that its result does not
-# depend on the machine; the closing note of the demos issue gives the times and results.
+# depend on the machine. tag and smax: first guesses from the benchmarks' throughput (a few
+# minutes on a laptop core), not yet measured over seeds.
 DEMO_EPOCHS = {"grid": None, "tag": 1200, "smax": 400}
 DEMO_KEY = 1            # the evaluation episode a demo animates: the first of this key, never a chosen one
 ALGOS = ("icrl", *ppo.ALGOS)
 
 
 def family(env_name):
-    return env_name.split(":")[0]
+    """'smax:3m' -> 'smax'; JaxMARL's SMAX ('jaxmarl:3m') is of SMAX-lite's family."""
+    name = env_name.split(":")[0]
+    return "smax" if name == "jaxmarl" else name
 
 
 def make_config(algo, env_name, seed=0, **changes):
@@ -74,7 +77,7 @@ def write_episode(env, params, config, path):
         alive = states.health[-1] > 0
         won = not alive[env.num_agents:].any() and alive[:env.num_agents].any()
         title = (f"ICRL on {name}, commanded g* = 0 (no enemy health left): "
-                 f"{'won' if won else 'not won'} in {len(states.t)} steps")
+                 f"{'won' if won else 'not won'} in {int(states.t[-1])} steps")
         plots.animate_battle(env, states, path, title=title)
     return title
 
@@ -178,8 +181,9 @@ def main(argv=None):
         env = make_env(args.env)
         if args.command == "eval":
             params = icrl.load(args.params)
-            key = jax.random.PRNGKey(args.seed)
-            rate = icrl.evaluate(params, env, key) if args.algo == "icrl" else ppo.evaluate(params, env, key)
+            key, config = jax.random.PRNGKey(args.seed), make_config(args.algo, args.env)
+            evaluate = icrl.evaluate if args.algo == "icrl" else ppo.evaluate
+            rate = evaluate(params, env, key, config)
         elif args.command == "compare":
             if args.seeds < 1:
                 raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
@@ -190,14 +194,18 @@ def main(argv=None):
                 raise ValueError(f"compare trains seeds vmapped and needs a JAX env; {args.env} steps "
                                  f"on the host: use train --seed for each seed")
         else:
-            epochs = args.epochs or (DEMO_EPOCHS.get(family(args.env)) if args.command == "demo" else None)
+            if args.command == "demo" and args.env.startswith("jaxmarl:"):
+                raise ValueError("demo draws SMAX-lite's battles; train on jaxmarl:... with train")
+            epochs = args.epochs if args.epochs is not None else (
+                DEMO_EPOCHS.get(family(args.env)) if args.command == "demo" else None)
             changes = {} if epochs is None else {"num_epochs": epochs}
             algo = getattr(args, "algo", "icrl")
             config = make_config(algo, args.env, args.seed, **changes)
-            if args.goal is not None and family(args.env) != "tag":
-                raise ValueError(f"--goal chooses Tag's goal map; {args.env} has one goal map")
+            if args.goal is not None and (family(args.env) != "tag" or algo != "icrl"):
+                raise ValueError(f"--goal chooses the goal map ICRL learns on Tag; {args.env} with "
+                                 f"{algo} has no choice of goal map")
             goal = args.goal or ("each" if family(args.env) == "tag" and algo == "icrl" else "team")
-            if family(args.env) == "tag":
+            if family(args.env) == "tag" and algo == "icrl":
                 print(f"goal map: {'one goal per predator' if goal == 'each' else 'the team m_g'} "
                       f"(--goal {goal})")
     except (ValueError, OSError) as error:

@@ -105,7 +105,7 @@ def check_config(config: Config) -> None:
 # steps, last three evaluations 0.70, 0.79, 0.68 in the same budget. target_entropy 0.5 nats
 # (the default is 0.5 ln 8 = 1.04): with it the stochastic training win rate no longer lags
 # the deterministic one by ~0.3, and one seed on one core ended at 0.85 (best 0.90) after 14
-# min, against 0.76-0.77 before (SPEC's prototype lessons name this knob). Tuning seeds: 0
+# min, against 0.76-0.77 before (a first prototype's lesson named this knob). Tuning seeds: 0
 # and 1, on which every choice above was made (target_entropy on both), so the figures a
 # target is judged on use seeds 10, 11 and 12 (benchmarks/smax.py --seeds).
 PRESETS = {

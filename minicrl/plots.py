@@ -155,7 +155,8 @@ def animate_tag(env, states, path=None, fps=10, max_frames=100, size=200, title=
 def battle_states(env, key, params=None, config=icrl.Config(), pieces=None):
     """The env states of one SMAX-lite episode from reset, up to its last step: the
     deterministic actor commanded g* where params are given, else random valid actions.
-    Returns a SmaxState whose leaves are numpy arrays (L, ...)."""
+    Returns a SmaxState whose leaves are numpy arrays (L, ...). The states are those before
+    each step, so the battle's end is among them with end="after" (the default) only."""
     import jax
 
     if params is not None:
@@ -165,9 +166,8 @@ def battle_states(env, key, params=None, config=icrl.Config(), pieces=None):
         mask = env.action_mask(state)
         if params is None:
             return jax.random.categorical(key, jnp.where(mask, 0.0, -jnp.inf))
-        columns = getattr(config, "obs_columns", None)        # ppo.Config has no view
         return icrl.act_on_goal(params, key, obs[None], mask[None], pieces.g_star, config,
-                                pieces.head, True, columns).action[0]
+                                pieces.head, True, config.obs_columns).action[0]
 
     def body(carry, key):
         obs, state = carry

@@ -324,7 +324,7 @@ def rollout_step(envs: BatchedEnv, params, config: Config, setup: Setup, runner:
     p = setup.pieces
     mask = jnp.asarray(envs.action_mask(runner.env_state))                  # (E, N, n)
     x = critic_input(envs, runner, setup.algo, config.obs_columns)
-    obs = icrl.network_view(runner.obs, config.obs_columns)                 # what the actor sees
+    obs = icrl.network_view(runner.obs, config.obs_columns)  # the actor's, the critic's and the buffer's
     out = icrl.act_on_goal(params, k_act, obs, mask, p.g_star, config, p.head, False)
     next_obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
     next_obs, done = jnp.asarray(next_obs), jnp.asarray(done)

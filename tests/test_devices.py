@@ -12,6 +12,8 @@ import pytest
 SCRIPT = r'''
 import json, sys
 import jax
+if not hasattr(jax.config, "jax_num_cpu_devices"):
+    print("SKIP: this JAX cannot force CPU devices (jax_num_cpu_devices)"); sys.exit(0)
 jax.config.update("jax_num_cpu_devices", int(sys.argv[1]))
 jax.config.update("jax_default_matmul_precision", "highest")   # no TF32 where a GPU would use it
 import numpy as np
@@ -45,6 +47,8 @@ def run_on(devices):
     result = subprocess.run([sys.executable, "-c", SCRIPT, str(devices)], capture_output=True, text=True,
                             timeout=900, env=env)
     assert result.returncode == 0, result.stderr[-3000:]
+    if result.stdout.startswith("SKIP"):
+        pytest.skip(result.stdout.strip())
     lines = result.stdout.strip().splitlines()
     return json.loads(lines[-1]), "\n".join(lines[:-1])
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from minicrl.envs import make_env
+from minicrl.envs import jaxmarl_smax
 from minicrl.envs.jaxmarl_smax import MAPS
 
 pytest.importorskip("jaxmarl")
@@ -106,6 +107,18 @@ def test_jaxmarl_engine_keeps_the_contract(end):
     assert ends >= 1
 
 
+@pytest.mark.parametrize("end", ["after", "battle"])
+def test_jaxmarl_engine_times_out_after_101_steps(end):
+    env = make_env("jaxmarl:3m", end=end)
+    _, state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    late = state._replace(inner=state.inner.replace(state=state.inner.state.replace(step=jnp.array(99))))
+    step = jax.jit(env.step)
+    _, state, done, info = step(jax.random.PRNGKey(1), late, jnp.array([4, 4, 4]))
+    assert not bool(done) and int(state.inner.state.step) == 100
+    _, state, done, info = step(jax.random.PRNGKey(2), state, jnp.array([4, 4, 4]))
+    assert bool(done) and not bool(info["success"]) and int(state.inner.state.step) == 0
+
+
 def test_without_bits_jaxmarl_engine_is_jaxmarls_observation():
     env = make_env("jaxmarl:3m", dead_bits=False)
     obs, state = jax.jit(env.reset)(jax.random.PRNGKey(0))
@@ -113,5 +126,5 @@ def test_without_bits_jaxmarl_engine_is_jaxmarls_observation():
     np.testing.assert_array_equal(obs, np.stack([theirs[f"ally_{i}"] for i in range(3)]))
     with pytest.raises(ValueError, match="dead_bits=False"):
         env.m_g(obs)
-    with pytest.raises(ValueError, match="known"):
-        make_env("jaxmarl:tiny")
+    with pytest.raises(ValueError, match="unknown JaxMARL SMAX scenario 'tiny'"):
+        jaxmarl_smax.make("tiny")

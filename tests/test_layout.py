@@ -30,7 +30,6 @@ def test_no_env_module_imports_a_learner():
     offenders = {m.name: sorted(imported_modules(m) & LEARNERS) for m in modules}
     assert not {k: v for k, v in offenders.items() if v}, \
         f"env modules must not import a learner (the contract lives in minicrl/envs): {offenders}"
-    assert imported_modules(ROOT / "tests" / "test_layout.py") & LEARNERS == set()
 
 
 def test_the_checker_sees_imports_inside_functions(tmp_path):

@@ -167,6 +167,20 @@ def test_end_at_the_battle_pays_there():
     assert bool(done) and not bool(info["success"]), "a lost battle ends at once, without success"
 
 
+@pytest.mark.parametrize("end", ["after", "battle"])
+def test_time_out_ends_the_episode_and_a_last_moment_win_still_pays(end):
+    env = make_env("smax:tiny", end=end)
+    far = battle(env, [[10, 16], [25, 16]])._replace(t=jnp.array(env.max_steps - 1))
+    _, state, done, info = jitted(env).step(jax.random.PRNGKey(0), far, jnp.array([4]))
+    assert bool(done) and not bool(info["success"]) and int(state.t) == 0, "the time-out ends it"
+    near = battle(env, [[10, 16], [13, 16]], health=[45, 5])._replace(t=jnp.array(env.max_steps - 1))
+    _, state, done, info = jitted(env).step(jax.random.PRNGKey(1), near, jnp.array([5]))
+    if end == "after":      # won at the last battle step: the winning observation comes first
+        assert not bool(done) and int(state.t) == env.max_steps == env.episode_limit - 1
+        _, state, done, info = jitted(env).step(jax.random.PRNGKey(2), state, jnp.array([4]))
+    assert bool(done) and bool(info["success"]) and int(state.t) == 0
+
+
 def test_without_bits_the_goal_map_refuses():
     env = make_env("smax:3m", dead_bits=False)
     assert env.obs_dim == 75 and env.columns_without_bits == tuple(range(75))
@@ -200,6 +214,23 @@ def test_networks_only_view_keeps_the_goal_map_whole():
     assert float(tr.goal[1, 0, 0, 0]) == float(env.g_star[0]) and bool(success[1, 0])
     with pytest.raises(ValueError, match="obs_columns"):
         icrl.make_train(icrl.Config(env="smax:3m", obs_columns=(0, 78)))
+
+
+def test_icrl_trains_evaluates_and_acts_through_the_view():
+    env = make_env("smax:tiny")
+    config = icrl.Config(env="smax:tiny", num_envs=4, unroll_length=5, num_epochs=2, min_replay=5,
+                         max_replay=20, updates_per_epoch=2, batch_size=16, eval_envs=4, eval_every=1,
+                         verbose=False, obs_columns=env.columns_without_bits)
+    params, metrics = icrl.make_train(config)(jax.random.PRNGKey(0))
+    width = env.obs_dim - env.num_enemies
+    assert params["actor"][0]["w"].shape[0] == params["phi"][0]["w"].shape[0] - env.action_spec.size + 1 \
+        == width + 1, "actor and critic see the observation without the bits"
+    assert np.isfinite(metrics["critic_loss"][-1]) and len(metrics["eval_success"]) == 2
+    assert 0.0 <= icrl.evaluate(params, env, jax.random.PRNGKey(1), config, num_envs=4) <= 1.0
+    obs, _ = jitted(env).reset(jax.random.PRNGKey(2))
+    out = icrl.act_on_goal(params, jax.random.PRNGKey(3), obs[None], jnp.ones((1, 1, 6), bool),
+                           jnp.zeros(1), config, icrl.discrete_head, True, config.obs_columns)
+    assert out.action.shape == (1, 1)
 
 
 def test_ppo_with_the_view_is_ppo_without_the_bits():

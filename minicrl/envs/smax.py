@@ -57,10 +57,11 @@ Deliberate differences from jaxmarl 0.2.0, all small:
     are team knowledge (every ally, also a dead one, sees them), which is what lets every
     ally's goal reach g* at a win;
   - the episode ends one step after the battle instead of at it (end="after", the default;
-    end="battle" is JaxMARL's), and a time-out after 100
-    steps rather than JaxMARL's 101 (it checks the step counter before incrementing it); so
-    an episode that ends in battle is one step longer than JaxMARL's, and the longest
-    episode is 101 steps in both;
+    end="battle" ends it at the battle, as JaxMARL), and a time-out comes after 100 steps
+    rather than JaxMARL's 101 (it checks the step counter before incrementing it). So with
+    "after" an episode that ends in battle is one step longer than JaxMARL's and the longest
+    lasts 101 steps in both; with "battle" battles end alike, and the longest episode lasts
+    100 steps against 101;
   - unit_types="teammates"|"none" (the paper's specialisation ablation) zero the own type
     bits, and also the other allies' ones for "none"; the enemies' types are always seen;
   - world_state scales positions by the map size and cooldowns by the unit's cooldown
