@@ -117,13 +117,9 @@ class JaxmarlSmax:
         alive, N = inner.state.unit_alive, self.num_agents
         allies_dead, enemies_dead = ~alive[:N].any(), ~alive[N:].any()
         over = allies_dead | enemies_dead
-        if self.end == "after":
-            success = state.won                   # the winning state was observed last step
-            done = state.over | (dones["__all__"] & ~over)
-        else:                                     # JaxMARL's: ends and pays at the battle
-            success = enemies_dead & ~allies_dead
-            done = dones["__all__"]
-        after = JaxmarlState(inner, over, enemies_dead & ~allies_dead)
+        won = enemies_dead & ~allies_dead
+        done, success = smax.episode_end(self.end, state, over, won, dones["__all__"])  # its time-out
+        after = JaxmarlState(inner, over, won)
         _, reset_state = self.reset(k_reset)
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, after)
         return self.observe(next_state), next_state, done, {"success": success, "goal_reached": success}

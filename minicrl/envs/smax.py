@@ -322,12 +322,7 @@ class SmaxEnv:
         over = allies_dead | enemies_dead
         after = SmaxState(x, y, health, cooldown, move, last_attack, enemy_target, state.enemy_home,
                           t, over, enemies_dead & ~allies_dead)
-        if self.end == "after":
-            success = state.won                   # the winning state was observed last step
-            done = state.over | ((t >= self.max_steps) & ~over)
-        else:                                     # JaxMARL's: ends and pays at the battle
-            success = enemies_dead & ~allies_dead
-            done = over | (t >= self.max_steps)
+        done, success = episode_end(self.end, state, over, enemies_dead & ~allies_dead, t >= self.max_steps)
         _, reset_state = self.reset(k_reset)
         next_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, after)
         return self.observe(next_state), next_state, done, {"success": success, "goal_reached": success}
@@ -444,6 +439,16 @@ class SmaxEnv:
         ax.set(xlim=(0, MAP_SIZE), ylim=(0, MAP_SIZE), aspect="equal", xticks=[], yticks=[])
         ax.set_title(title if title is not None else f"step {int(state.t)}", fontsize=9)
         return ax
+
+
+def episode_end(end, state, over, won, time_out):
+    """(done, success) of a step whose battle is `over` (and `won`) now, after `state`, the
+    last step's, which carries .over and .won; `time_out` is the episode limit. end="after"
+    ends the episode one step after the battle (the winning state was observed at the last
+    step); "battle" ends it at the battle and pays there, as JaxMARL. Both engines use it."""
+    if end == "after":
+        return state.over | (time_out & ~over), state.won
+    return over | time_out, won
 
 
 def make(name: str, **kwargs):
