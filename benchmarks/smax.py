@@ -335,7 +335,7 @@ def learning(stems, seeds, budget, runs_dir):
 
 # The baselines' pre-declared sweep on a map (its tuning seed: 0, never a reported one); the
 # best setting by final win rate goes into ppo.TUNED by hand. Ties go to the higher best
-# evaluation, then to the earlier first training win.
+# evaluation, then to the earlier first training win, then to ppo.Config's own default.
 SWEEP = {"ent_coef": (0.0, 0.01), "lr": (3e-4, 1e-3)}
 
 
@@ -346,6 +346,7 @@ def sweep_file(runs_dir, map_name, algo, ent_coef, lr, seed):
 def sweep(map_name, algos, seeds, budget, runs_dir):
     """Train every setting of SWEEP for each baseline (runs kept, as in learning), then print
     smax_<map>_<algo>_sweep_ent<e>_lr<l>_win_rate and smax_<map>_<algo>_sweep_best."""
+    from minicrl import ppo
     for algo in algos:
         for ent_coef, lr in itertools.product(*SWEEP.values()):
             for seed in seeds:
@@ -363,7 +364,8 @@ def sweep(map_name, algos, seeds, budget, runs_dir):
             table[ent_coef, lr] = (final, best, -first)
             print(f"smax_{map_name}_{algo}_sweep_ent{ent_coef}_lr{lr}_win_rate: {final:.3f} "
                   f"(best evaluation {best:.3f}, first training win at {first:.0f} env steps)")
-        ent_coef, lr = max(table, key=table.get)
+        default = (ppo.Config.ent_coef, ppo.Config.lr)
+        ent_coef, lr = max(table, key=lambda k: (table[k], k == default))
         print(f"smax_{map_name}_{algo}_sweep_best: ent_coef {ent_coef} lr {lr}", flush=True)
 
 

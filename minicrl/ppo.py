@@ -71,13 +71,18 @@ class Config:
 
 
 # The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
-# {3e-4, 1e-3}, one seed, once per env and algorithm) chose these; the tables are in its
-# docstring. Tuning seed: 0. An env without an entry (SMAX-lite so far) uses Config's defaults.
+# {3e-4, 1e-3}, one seed, once per env and algorithm) chose the grids' settings; the tables
+# are in its docstring. smax:2s3z: benchmarks/smax.py --sweep (ent_coef {0, 0.01} x lr {3e-4,
+# 1e-3}, 450 s each): every setting of both baselines ended at 0.000 without one training
+# win, so the tie keeps Config's defaults. Tuning seed: 0 everywhere (reported seeds: 10-12).
+# An env without an entry (smax:3m) uses Config's defaults.
 TUNED = {
     ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 1e-3},
     ("grid:maze", "mappo"): {"ent_coef": 0.05, "lr": 1e-3},
     ("grid:switches", "ippo"): {"ent_coef": 0.0, "lr": 3e-4},
     ("grid:switches", "mappo"): {"ent_coef": 0.0, "lr": 1e-3},
+    ("smax:2s3z", "ippo"): {"ent_coef": 0.01, "lr": 3e-4},
+    ("smax:2s3z", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
 }
 
 
