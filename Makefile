@@ -10,7 +10,7 @@ STAMP  := $(VENV)/.installed-stamp
 JAX_PLATFORMS ?= cpu
 RUN    := MPLBACKEND=Agg JAX_PLATFORMS=$(JAX_PLATFORMS)
 
-.PHONY: install demo test lab bench figures clean workspace grade handout
+.PHONY: install demo test lab bench figures clean workspace grade handout autograder
 
 install: $(STAMP)
 
@@ -35,7 +35,7 @@ TEST_XLA     := JAX_DISABLE_MOST_OPTIMIZATIONS=1 XLA_FLAGS=--xla_cpu_use_fusion_
 
 test: $(STAMP)
 	rm -rf .pytest_cache/xla
-	MPLBACKEND=Agg JAX_PLATFORMS=cpu MINICRL_FAST=1 $(TEST_XLA) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15
+	MPLBACKEND=Agg JAX_PLATFORMS=cpu MINICRL_FAST=1 $(TEST_XLA) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15 --ignore=tests/grading
 
 lab: $(STAMP)
 	JAX_PLATFORMS=$(JAX_PLATFORMS) $(VENV)/bin/jupyter lab notebooks
@@ -64,6 +64,12 @@ grade: $(STAMP)
 # A student copy: everything but the answers (solutions/, the grader's correct and mutated fixtures).
 handout:
 	rm -rf $(HANDOUT) && mkdir -p $(HANDOUT)
-	git ls-files -co --exclude-standard | grep -vE '^(solutions/|tests/test_grader\.py|tests/grading/(fixtures/|mutants\.py|false_fail_rate\.py))' \
+	git ls-files -co --exclude-standard | grep -vE '^(solutions/|tests/test_grader\.py|tests/test_autograder\.py|tests/grading/(fixtures/|mutants\.py|false_fail_rate\.py))' \
 		| tar -cf - -T - | tar -xf - -C $(HANDOUT)
 	@echo "student copy in $(HANDOUT)/ (no solutions/): cd $(HANDOUT) && make workspace && make grade"
+
+# Gradescope: dist/autograder.zip (setup.sh, run_autograder, pinned versions, no solutions/).
+# TIMEOUT: the assignment's timeout on Gradescope, in seconds (the grader stops 90 s before it).
+TIMEOUT ?= 900
+autograder: $(STAMP)
+	TIMEOUT=$(TIMEOUT) $(PY) tests/grading/autograder/build.py

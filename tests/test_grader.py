@@ -39,7 +39,7 @@ def grade(impl, tmp_path, *args, env=None):
 def test_shipped_exercises_are_unsolved(tmp_path):
     run, report = grade("exercises", tmp_path)
     assert report is not None, f"no JSON report was written:\n{run.stdout[-3000:]}"
-    assert report["score"] == 0 and report["max_score"] > 0, f"the stubs score {report['score']}"
+    assert report["score"] == 0 and sum(t["max_score"] for t in report["tests"]) > 0, f"the stubs score {report['score']}"
     assert len(report["tests"]) >= 30
     for test in report["tests"]:
         assert test["score"] == 0, f"{test['name']} passes on the stubs"

@@ -1,14 +1,17 @@
-"""The grader: which folder it grades, one child process per exercise, points and a report.
+"""The grader: which folder it grades, two child processes per exercise, points and a report.
 
     pytest tests/grading                       grades solutions/
     pytest tests/grading --impl exercises      grades the shipped stubs (or any folder: --impl PATH,
                                                or the environment variable MINICRL_IMPL)
-    pytest tests/grading --results-json r.json writes the grade in the Gradescope format
+    pytest tests/grading --results-json r.json writes the grade in Gradescope's results.json format
 
 The test files are ordinary pytest files. In this (parent) process their tests are not run:
-each exercise file gets a child pytest (gradelib.run_exercise; one per core runs at a time)
-that imports the graded file and runs its tests, and each test here reports the child's result.
-So a hang, a crash or an import error costs that exercise's points, never the grade.
+each exercise file gets a recording child, which imports the graded file, runs the tests and
+writes down only the graded calls' outputs, then a checking child, which never imports it and
+runs the same tests on those outputs against the oracle (gradelib.run_exercise; as many files
+at once as the CPUs and the memory allow). Each test here reports the checking child's
+verdict. So a hang, a crash or an import error costs that function's points, never the grade,
+and nothing the graded code prints or writes can pass a test.
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ import argparse
 import json
 import os
 import pathlib
+import subprocess
 import sys
 import threading
 import time
@@ -38,8 +42,18 @@ def pytest_addoption(parser):
                     help="folder to grade: solutions (default), exercises, workspace or a path "
                          "(env MINICRL_IMPL)")
     group.addoption("--results-json", default=None, help="write the grade as Gradescope JSON here")
-    group.addoption("--grading-timeout", type=float, default=300.0,
-                    help="seconds one test may run (learning checks: 3x) before it is failed")
+    group.addoption("--grading-timeout", type=float, default=gradelib.TEST_LIMIT,
+                    help="seconds one unit test may run before its function is failed (learning "
+                         f"checks: {gradelib.LEARNING_LIMIT / gradelib.TEST_LIMIT:g}x; a child's start-up: "
+                         f"{gradelib.STARTUP_LIMIT / gradelib.TEST_LIMIT:g}x)")
+    group.addoption("--grading-deadline", type=float, default=None,
+                    help="seconds for the whole submission; what is not graded by then scores 0")
+    group.addoption("--grading-log", default=None,
+                    help="append what the grader's children did (starts, hangs, crashes) to this file")
+    group.addoption("--grading-no-learning", action="store_true",
+                    help="leave out the learning checks (the unit tests only)")
+    group.addoption("--grading-user", default=None,
+                    help="run the graded code as this unprivileged user (the grader must be root)")
     group.addoption("--grading-child", default=None, help=argparse.SUPPRESS)  # internal
 
 
@@ -61,12 +75,18 @@ def pytest_configure(config):
     spec = option(config, "grading_child")
     if spec:
         CHILD = json.loads(pathlib.Path(spec).read_text())
-        CHILD["file"] = open(CHILD["results"], "a", buffering=1)
+        CHILD["file"] = open(CHILD["events_fd"], "w", buffering=1) if "events_fd" in CHILD else \
+            open(CHILD["events"], "a", buffering=1)
+        if CHILD["mode"] == "record":
+            CHILD["outputs_file"] = open(CHILD["outputs"], "a", buffering=1)
         threading.Thread(target=exit_with_parent, args=(os.getppid(),), daemon=True).start()
     elif not is_grading_run(config) or (impl_value(config) == "solutions" and not (gradelib.ROOT / "solutions").is_dir()):
         config._grading_impl = None     # not grading, or a student copy (make handout): make grade
     else:
         config._grading_impl = gradelib.resolve_impl(impl_value(config))
+        seconds = option(config, "grading_deadline")
+        config._grading_deadline = None if seconds is None else time.monotonic() + seconds
+        config._grading_started = time.monotonic()
 
 
 def exit_with_parent(parent):
@@ -101,27 +121,6 @@ def event(**fields):
 # ----------------------------------------------------------------------------------------
 # Fixtures the test files use. In the parent they are placeholders (nothing is imported).
 # ----------------------------------------------------------------------------------------
-class Learner:
-    """The graded file's functions by name, after the honesty checks."""
-
-    def __init__(self, module, error, path):
-        self.module, self.error, self.path = module, error, path
-        self.oracle = gradelib.oracle()
-
-    def __getattr__(self, name):
-        if self.error is not None:
-            raise self.error
-        fn = getattr(self.module, name, None)
-        if fn is None:
-            raise ImportError(f"{self.path.name} defines no function `{name}`: keep the stub's "
-                              f"names and signatures")
-        theirs = getattr(self.oracle, name, None)
-        if fn is theirs or getattr(fn, "__wrapped__", None) is theirs and theirs is not None:
-            raise gradelib.OracleCalled(f"{name} is minicrl's own {name} re-exported (the oracle): "
-                                        f"the exercise is to write it yourself, so it scores 0")
-        return fn
-
-
 @pytest.fixture(scope="module")
 def impl_entry(request):
     if CHILD is None:
@@ -129,7 +128,7 @@ def impl_entry(request):
     return getattr(request, "param", None) or CHILD["impls"][0]
 
 
-LOADED = {}           # child: graded file -> Learner, imported before the first test
+LOADED = {}           # recording child: graded file -> (module, import error), imported before the first test
 
 
 def load(path, exercise):
@@ -137,21 +136,33 @@ def load(path, exercise):
     if path not in LOADED:
         event(event="importing", impl=str(path))
         try:
-            LOADED[path] = Learner(gradelib.load_learner(path, exercise), None, path)
+            LOADED[path] = gradelib.load_learner(path, exercise), None
         except BaseException as e:   # noqa: BLE001  (a learner's import may raise anything)
             frames = [f for f in traceback.extract_tb(e.__traceback__) if f.filename == str(path)]
             where = f" (line {frames[-1].lineno}: `{frames[-1].line}`)" if frames else ""
-            LOADED[path] = Learner(None, ImportError(f"could not import {path}: {type(e).__name__}: {e}{where}"), path)
+            why = str(e) if isinstance(e, FileNotFoundError) else f"{type(e).__name__}: {e}{where}"
+            LOADED[path] = None, ImportError(f"could not import {path.name}: {why}")
         event(event="imported", impl=str(path))
     return LOADED[path]
 
 
+RECORDS = {}          # checking child: the recorded outputs, read once
+
+
 @pytest.fixture(scope="module")
 def learner(request, impl_entry):
+    """The graded file's side of each call: learner.run(helper, *args) (gradelib.Recorder in
+    the recording child, gradelib.Replayer in the checking child; None in the parent)."""
     if CHILD is None:
         return None
+    if CHILD["mode"] == "check":
+        if not RECORDS:
+            RECORDS.update(gradelib.read_records(CHILD["outputs"]))
+        return gradelib.Replayer(RECORDS)
     exercise = pathlib.Path(str(request.fspath)).stem.removeprefix("test_")
-    return load(pathlib.Path(impl_entry["dir"]) / f"{exercise}.py", exercise)
+    path = pathlib.Path(impl_entry["dir"]) / f"{exercise}.py"
+    module, error = load(path, exercise)
+    return gradelib.Recorder(module, error, path, impl_entry["name"], CHILD["outputs_file"])
 
 
 @pytest.fixture(autouse=True)
@@ -163,18 +174,19 @@ def _oracle_refuses(request):
         yield
         return
     learner = request.getfixturevalue("learner")
+    learner.begin(key_of(request.node), function)
     changes = []
-    if learner.module is not None:
+    if CHILD["mode"] == "record" and learner.module is not None:
         ours = gradelib.oracle()
         for other in gradelib.EXERCISES[gradelib.FUNCTION_TO_EXERCISE[function]]:
             if other != function and hasattr(learner.module, other) and hasattr(ours, other):
                 changes.append((learner.module, other, getattr(ours, other)))
-    with gradelib.Patched(changes), gradelib.refusing([function]):
+    with gradelib.Patched(changes), gradelib.refusing([function] if CHILD["mode"] == "record" else []):
         yield
 
 
 # ----------------------------------------------------------------------------------------
-# Child: select, run, and write one line per test
+# Children: select, run, and write one line per test
 # ----------------------------------------------------------------------------------------
 def pytest_generate_tests(metafunc):
     if CHILD is not None and len(CHILD["impls"]) > 1 and "impl_entry" in metafunc.fixturenames:
@@ -194,6 +206,10 @@ def impl_of(item):
 
 def pytest_collection_modifyitems(config, items):
     if CHILD is None:
+        if option(config, "grading_no_learning", False):
+            left_out = [i for i in items if exercise_of(i) and i.get_closest_marker("learning")]
+            config.hook.pytest_deselected(items=left_out)
+            items[:] = [i for i in items if i not in left_out]
         for item in items:     # the child's watchdog times these out, not pytest-timeout
             if exercise_of(item):
                 item.add_marker(pytest.mark.timeout(0))
@@ -219,10 +235,11 @@ def pytest_collection_modifyitems(config, items):
         keep.append(item)
     config.hook.pytest_deselected(items=[i for i in items if i not in keep])
     items[:] = keep
-    event(event="collected", keys=[[key_of(i), impl_of(i)["name"]] for i in keep])
-    for item in keep:          # import now, so that an import that hangs is timed as one
-        exercise = exercise_of(item)
-        load(pathlib.Path(impl_of(item)["dir"]) / f"{exercise}.py", exercise)
+    event(event="collected", keys=[[key_of(i), impl_of(i)["name"], grades_marker(i)[0]] for i in keep])
+    if CHILD["mode"] == "record":
+        for item in keep:      # import now, so that an import that hangs is timed as one
+            exercise = exercise_of(item)
+            load(pathlib.Path(impl_of(item)["dir"]) / f"{exercise}.py", exercise)
 
 
 def describe(item):
@@ -245,9 +262,14 @@ def pytest_runtest_makereport(item, call):
     report = outcome.get_result()
     if CHILD is not None:
         if call.when == "call" or (call.when == "setup" and report.failed):
-            kind, message = ("pass", "") if report.passed else translate(call.excinfo, item)
-            event(event="result", passed=report.passed, kind=kind, message=message,
-                  seconds=round(time.perf_counter() - item._grading_start, 1), **describe(item))
+            seconds = round(time.perf_counter() - item._grading_start, 1)
+            if CHILD["mode"] == "record":          # the recording child's results count for nothing
+                event(event="end", seconds=seconds, **describe(item))
+            else:
+                kind, message = ("pass", "") if report.passed else \
+                    gradelib.describe_error(call.excinfo.value, grades_marker(item)[0])
+                event(event="result", passed=report.passed, kind=kind, message=message, seconds=seconds,
+                      **describe(item))
     elif exercise_of(item) and call.when == "call":
         # The grade travels on the report, so that it reaches the summary whichever process
         # ran the test (pytest-xdist runs tests in workers and reports them to a controller).
@@ -260,37 +282,6 @@ def pytest_runtest_logreport(report):
     for name, value in report.user_properties:
         if name == "grading":
             GRADES[report.nodeid] = value
-
-
-TRACER_ERRORS = ("ConcretizationTypeError", "TracerBoolConversionError", "TracerArrayConversionError",
-                 "TracerIntegerConversionError", "UnexpectedTracerError", "NonConcreteBooleanIndexError")
-
-
-def translate(excinfo, item):
-    """A failure as (kind, one readable message). kind "assert": a wrong answer; "error": the
-    graded code raised (or the oracle refused)."""
-    e, function = excinfo.value, grades_marker(item)[0]
-    if isinstance(e, (gradelib.GradingFailure, AssertionError)):
-        return "assert", str(e).split("\nassert ")[0]
-    if isinstance(e, gradelib.OracleCalled):
-        return "error", str(e)
-    if isinstance(e, NotImplementedError):
-        return "error", f"{function}: NotImplementedError: {e} (the stub is not filled in yet)"
-    if isinstance(e, ImportError) and ("could not import" in str(e) or "defines no function" in str(e)):
-        return "error", str(e)
-    name = type(e).__name__
-    first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-    graded = [f for f in traceback.extract_tb(e.__traceback__)
-              if "/tests/grading/" not in f.filename and
-              f.filename.endswith(tuple(f"{ex}.py" for ex in gradelib.EXERCISES))]
-    where = f" at line {graded[-1].lineno} of {pathlib.Path(graded[-1].filename).name}: `{graded[-1].line}`" \
-        if graded else ""
-    if name in TRACER_ERRORS:
-        return "error", (f"{function} must run under jax.jit, and it does not{where or ''}: it turns a "
-                         f"traced array into a Python value (an `if` or `while` on an array, float(x), "
-                         f"int(x), np.asarray(x), x.item()...). Use jnp.where, jnp.maximum or "
-                         f"jax.lax.cond instead. JAX said: {name}: {first[:200]}")
-    return "error", f"{function} raised {name}: {first[:400]}{where}"
 
 
 # ----------------------------------------------------------------------------------------
@@ -312,7 +303,8 @@ def pytest_collection_finish(session):
                 start_child(session.config, test_file)
 
 
-SLOTS = threading.Semaphore(os.cpu_count() or 1)    # children that run at once, one per core
+SLOTS = threading.Semaphore(gradelib.worker_count())    # children at once: CPUs and memory allow
+LOG_LOCK = threading.Lock()
 
 
 def start_child(config, test_file):
@@ -321,15 +313,24 @@ def start_child(config, test_file):
     if test_file in RESULTS:
         return
     done, results = threading.Event(), {}
-    impl, limit = config._grading_impl, option(config, "grading_timeout", 300.0)
+    impl, limit = config._grading_impl, option(config, "grading_timeout", gradelib.TEST_LIMIT)
+    scale = limit / gradelib.TEST_LIMIT
     mine = [i.nodeid for i in config._grading_items if str(i.fspath) == test_file]
+    log_path = option(config, "grading_log")
+
+    def log(line):
+        if log_path:
+            with LOG_LOCK, open(log_path, "a") as f:
+                f.write(line + "\n")
 
     def run():
         with SLOTS:
             try:
                 results.update(gradelib.run_exercise(
                     test_file, [{"name": impl.name, "dir": str(impl), "functions": None}], nodeids=mine,
-                    test_limit=limit, learning_limit=3 * limit))
+                    test_limit=limit, learning_limit=scale * gradelib.LEARNING_LIMIT,
+                    startup_limit=scale * gradelib.STARTUP_LIMIT, deadline=config._grading_deadline,
+                    user=option(config, "grading_user"), log=log))
             except Exception as error:      # the grader's own failure: every test of the file says so
                 results["<start-up>"] = {"passed": False, "message": f"the grader failed: {error!r}"}
             finally:
@@ -417,10 +418,37 @@ def pytest_terminal_summary(terminalreporter, config):
                 write(f"  {r['function']} / {r['test']}: {message[:600]}")
     path = option(config, "results_json")
     if path:
-        report = {"score": total, "max_score": maximum,
-                  "output": f"minicrl grader: {impl}",
-                  "tests": [{"name": f"{r['exercise']}: {r['function']}: {r['test']}",
-                             "score": r["score"], "max_score": r["points"],
-                             "output": "\n".join(r["messages"]) or "passed"} for r in rows]}
-        pathlib.Path(path).write_text(json.dumps(report, indent=1))
+        user = option(config, "grading_user")
+        if user:       # no graded process may outlive the grade, nor write beside it
+            subprocess.run(["pkill", "-KILL", "-u", user], check=False)
+        write_results(path, rows, total, impl, time.monotonic() - config._grading_started)
         write(f"results written to {path}")
+
+
+def fix_order(rows):
+    """The functions that lost points, in the order to fix them: exercise by exercise, each
+    file's functions in its order (the later ones build on the earlier), with the first reason."""
+    lines = []
+    for exercise, functions in gradelib.EXERCISES.items():
+        for function in functions:
+            mine = [r for r in rows if r["exercise"] == exercise and r["function"] == function]
+            got, top = sum(r["score"] for r in mine), sum(r["points"] for r in mine)
+            if mine and got < top:
+                first = next(m for r in mine for m in r["messages"])
+                lines.append(f"{len(lines) + 1}. {function} ({exercise}.py), {fmt(got)}/{fmt(top)}: "
+                             f"{first.split(' ', 1)[-1] if first.startswith('[') else first}"[:400])
+    return lines
+
+
+def write_results(path, rows, total, impl, seconds):
+    """The grade in Gradescope's results.json format (its specification's keys, no others)."""
+    order = fix_order(rows)
+    output = ("All tests pass." if not order else
+              "Fix these functions in this order (each line: points, then the first failed check):\n"
+              + "\n".join(order))
+    report = {"score": total, "execution_time": round(seconds, 1), "output": output,
+              "stdout_visibility": "hidden",
+              "tests": [{"name": f"{r['exercise']}: {r['function']}: {r['test']}", "score": r["score"],
+                         "max_score": r["points"], "output": "\n".join(r["messages"]) or "passed",
+                         "visibility": "visible"} for r in rows]}
+    pathlib.Path(path).write_text(json.dumps(report, indent=1))

@@ -8,6 +8,7 @@ other seeds and prints how many fail. The second trains every plug-in learning c
 seeds and prints each final success beside the grader's threshold.
 """
 import argparse
+import functools
 import importlib.util
 import os
 import pathlib
@@ -43,14 +44,17 @@ def main():
     if args.learning:
         return learning(impl, args.only)
     checks = [(f"sample_future_indices, gamma {g}", lambda s, g=g: ex02.check_truncated_geometric(
-                  sol02.sample_future_indices, g, s)) for g in (0.3, 0.5, 0.9, 0.99)]
-    checks += [(f"sample_batch, {w}", lambda s, w=w: ex02.check_uniform_batch(sol02.sample_batch, w, s))
+                  functools.partial(ex02.draws, sol02.sample_future_indices), g, s)) for g in (0.3, 0.5, 0.9, 0.99)]
+    checks += [(f"sample_batch, {w}", lambda s, w=w: ex02.check_uniform_batch(
+                   functools.partial(ex02.batches, sol02.sample_batch), w, s))
                for w in ex02.BUFFERS]
-    checks += [(f"gumbel_softmax, tau {t}", lambda s, t=t: ex04.check_gumbel_distribution(sol04.gumbel_softmax, t, s))
+    checks += [(f"gumbel_softmax, tau {t}", lambda s, t=t: ex04.check_gumbel_distribution(
+                   functools.partial(ex04.gumbel_draws, sol04.gumbel_softmax), t, s))
                for t in (0.5, 1.0, 3.0)]
     # discrete_head is graded with the oracle's gumbel_softmax (gradelib's rule)
     sol04.gumbel_softmax = gradelib.oracle().gumbel_softmax
-    checks += [(f"discrete_head, tau {t}", lambda s, t=t: ex04.check_head_distribution(sol04.discrete_head, t, s))
+    checks += [(f"discrete_head, tau {t}", lambda s, t=t: ex04.check_head_distribution(
+                   functools.partial(ex04.head_draws, sol04.discrete_head), t, s))
                for t in (0.5, 2.0)]
     print(f"distribution checks of the grader on {impl}, seeds 1..{args.seeds} (alpha {gradelib.ALPHA} per test statistic)")
     for name, check in checks:
@@ -64,7 +68,8 @@ def main():
 
 
 def learning(impl, only=None):
-    """Every plug-in learning check, solution plugged in, seeds 0..4."""
+    """Every plug-in learning check, solution plugged in, seeds 0..4, scored as the grader
+    scores it (gradelib.success_rate of the trained parameters)."""
     import numpy as np
     from minicrl import icrl
     ex01 = gradelib.load_learner(impl / "ex01_infonce.py", "ex01_infonce")
@@ -74,26 +79,30 @@ def learning(impl, only=None):
     room = gradelib.room_env()
     runs = {
         "energy": lambda s: swap("energy", ex01.energy, s),
-        "infonce_loss": lambda s: gradelib.train_and_evaluate(room, s, loss_fn=ex01.infonce_loss)[0],
-        "sample_future_indices": lambda s: gradelib.train_and_evaluate(room, s, relabel=ex02.sample_future_indices)[0],
-        "sample_batch": lambda s: gradelib.train_and_evaluate(room, s, sample_batch=ex02.sample_batch)[0],
+        "infonce_loss": lambda s: in_room(s, loss_fn=ex01.infonce_loss),
+        "sample_future_indices": lambda s: in_room(s, relabel=ex02.sample_future_indices),
+        "sample_batch": lambda s: in_room(s, sample_batch=ex02.sample_batch),
         "gumbel_softmax": lambda s: swap("gumbel_softmax", ex04.gumbel_softmax, s),
-        "discrete_head": lambda s: gradelib.train_and_evaluate(room, s, head=ex04.discrete_head)[0],
-        "actor_loss": lambda s: gradelib.train_and_evaluate(room, s, actor_loss=ex04.actor_loss)[0],
+        "discrete_head": lambda s: in_room(s, head=ex04.discrete_head),
+        "actor_loss": lambda s: in_room(s, actor_loss=ex04.actor_loss),
         "make_rendezvous_goal": lambda s: hall(ex03.make_rendezvous_goal, s),
         "untrained": lambda s: untrained(room, s),
         "1-bit-goal": lambda s: hall(None, s),
     }
 
+    def in_room(seed, **pieces):
+        return gradelib.success_rate(room, gradelib.train_params(room, seed, **pieces))
+
     def swap(name, fn, seed):
         with gradelib.Patched([(icrl, name, fn)]):
-            return gradelib.train_and_evaluate(room, seed)[0]
+            return in_room(seed)
 
     def hall(make, seed):
         env = gradelib.hall_env()
         pieces = {} if make is None else dict(zip(("m_g", "g_star"), make(env)))
-        _, metrics = gradelib.train_and_evaluate(env, seed, config=gradelib.hall_config(), **pieces)
-        return float(np.mean(metrics["train_success"][-3:]))
+        params = gradelib.train_params(env, seed, gradelib.hall_config(), **pieces)
+        return gradelib.success_rate(env, params, gradelib.hall_config(), g_star=pieces.get("g_star"),
+                                     deterministic=False)
 
     def untrained(env, seed):
         import jax

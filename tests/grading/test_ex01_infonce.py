@@ -3,16 +3,19 @@
 Shapes first, then values against the oracle (minicrl/icrl.py) on several random inputs and
 edge cases, then properties, then the function plugged into the oracle's training loop.
 """
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import gradelib
-from gradelib import expect, expect_close, expect_shape, fail
+from gradelib import expect, expect_close, expect_shape, fail, jitted
 
 ORACLE = gradelib.jitted_oracle()
 KINDS = ("forward", "backward", "symmetric")
+loss_jitted = functools.partial(jitted, static=1)      # infonce_loss(logits, kind, penalty)
 
 
 def reps(seed, B, K, d, scale=1.0):
@@ -26,6 +29,18 @@ def logits_of(seed, B, scale=3.0):
         jnp.eye(B) * jax.random.uniform(jax.random.PRNGKey(seed + 1), ())
 
 
+def trace_gradient(energy, phi, psi):
+    return jax.jit(jax.grad(lambda p, q: jnp.trace(energy(p, q)), argnums=(0, 1)))(phi, psi)
+
+
+def weighted_gradient(energy, phi, psi, w):
+    return jax.jit(jax.grad(lambda p, q: (w * energy(p, q)).sum(), argnums=(0, 1)))(phi, psi)
+
+
+def loss_gradient(infonce_loss, logits, kind, penalty):
+    return jax.jit(jax.grad(infonce_loss), static_argnums=1)(logits, kind, penalty)
+
+
 # ----------------------------------------------------------------------------------------
 # energy
 # ----------------------------------------------------------------------------------------
@@ -33,14 +48,14 @@ def logits_of(seed, B, scale=3.0):
 def test_energy_shape(learner):
     for B, K, d in [(4, 6, 3), (1, 1, 1), (7, 2, 16)]:
         phi, psi = reps(0, B, K, d)
-        expect_shape("energy", jax.jit(learner.energy)(phi, psi), (B, K),
+        expect_shape("energy", learner.run(jitted, phi, psi), (B, K),
                      f"(phi of shape {phi.shape}, psi of shape {psi.shape})")
 
 
 @pytest.mark.grades("energy", points=2)
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_energy_matches_oracle(learner, seed):
-    energy = jax.jit(learner.energy)
+    energy = functools.partial(learner.run, jitted)
     for B, K, d, scale in [(5, 5, 8, 1.0), (16, 9, 4, 3.0), (3, 7, 64, 0.1), (6, 6, 1, 2.0)]:
         phi, psi = reps(seed, B, K, d, scale)
         want = ORACLE.energy(phi, psi)
@@ -58,16 +73,14 @@ def test_energy_matches_oracle(learner, seed):
 @pytest.mark.grades("energy", points=1)
 def test_energy_gradient_is_finite_where_distance_is_zero(learner):
     phi, _ = reps(3, 5, 5, 8)
-    grad = jax.jit(jax.grad(lambda p, q: jnp.trace(learner.energy(p, q)), argnums=(0, 1)))
-    g_phi, g_psi = grad(phi, phi)
+    g_phi, g_psi = learner.run(trace_gradient, phi, phi)
     expect(np.all(np.isfinite(g_phi)) and np.all(np.isfinite(g_psi)),
            "energy(phi, psi) with phi == psi: the gradient of the diagonal (distance 0) is not finite; "
            "add the 1e-6 under the square root: -sqrt(max(sq, 0) + 1e-6)")
     phi, psi = reps(4, 5, 6, 8)
-    grad = jax.jit(jax.grad(lambda p, q, w: (w * learner.energy(p, q)).sum(), argnums=(0, 1)))
-    oracle_grad = jax.grad(lambda p, q, w: (w * ORACLE.energy(p, q)).sum(), argnums=(0, 1))
     w = jax.random.normal(jax.random.PRNGKey(5), (5, 6))
-    for name, got, want in zip(("phi", "psi"), grad(phi, psi, w), oracle_grad(phi, psi, w)):
+    for name, got, want in zip(("phi", "psi"), learner.run(weighted_gradient, phi, psi, w),
+                               weighted_gradient(ORACLE.energy, phi, psi, w)):
         expect_close(f"the gradient of sum(w * energy(phi, psi)) with respect to {name}", got, want,
                      " (phi (5, 8), psi (6, 8), w (5, 6) random)", rtol=1e-3, atol=1e-3)
 
@@ -75,11 +88,16 @@ def test_energy_gradient_is_finite_where_distance_is_zero(learner):
 @pytest.mark.grades("energy", points=1)
 @pytest.mark.learning
 def test_energy_plugged_into_training_still_learns(learner):
-    from minicrl import icrl
-    jax.jit(learner.energy)(*reps(0, 2, 2, 3))     # fails fast where the unit tests failed
-    with gradelib.Patched([(icrl, "energy", learner.energy)]):   # critic_loss calls icrl.energy
-        success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0)
+    learner.run(jitted, *reps(0, 2, 2, 3))     # fails fast where the unit tests failed
+    params = learner.run(train_with_energy, 0)
+    success = gradelib.success_rate(gradelib.room_env(), params)
     gradelib.expect_learns("energy", success, gradelib.THRESHOLD["room"])
+
+
+def train_with_energy(energy, seed):
+    from minicrl import icrl
+    with gradelib.Patched([(icrl, "energy", energy)]):   # critic_loss calls icrl.energy
+        return gradelib.train_params(gradelib.room_env(), seed)
 
 
 # ----------------------------------------------------------------------------------------
@@ -89,7 +107,7 @@ def test_energy_plugged_into_training_still_learns(learner):
 def test_infonce_shape(learner):
     for kind in KINDS:
         for B in (1, 4, 9):
-            loss = jax.jit(learner.infonce_loss, static_argnums=1)(logits_of(0, B), kind, 0.1)
+            loss = learner.run(loss_jitted, logits_of(0, B), kind, 0.1)
             expect_shape("infonce_loss", loss, (), f"(logits ({B}, {B}), kind={kind!r}): a scalar loss")
 
 
@@ -113,7 +131,7 @@ def known_mistakes(logits, kind, c):
 @pytest.mark.grades("infonce_loss", points=3)
 @pytest.mark.parametrize("kind", KINDS)
 def test_infonce_matches_oracle(learner, kind):
-    loss = jax.jit(learner.infonce_loss, static_argnums=1)
+    loss = functools.partial(learner.run, loss_jitted)
     for seed, B, scale, penalty in [(0, 5, 3.0, 0.1), (1, 32, 1.0, 0.0), (2, 8, 10.0, 1.0),
                                     (3, 1, 2.0, 0.1), (4, 16, 0.1, 0.5)]:
         logits = logits_of(seed, B, scale)
@@ -123,7 +141,7 @@ def test_infonce_matches_oracle(learner, kind):
                      rtol=1e-4, atol=1e-4, mistakes=known_mistakes(logits, kind, penalty))
     # the gradient too: a stop_gradient in the wrong place gives the right value, no learning
     logits = logits_of(7, 6)
-    got = jax.jit(jax.grad(learner.infonce_loss), static_argnums=1)(logits, kind, 0.1)
+    got = learner.run(loss_gradient, logits, kind, 0.1)
     expect_close(f"the gradient of infonce_loss(logits, kind={kind!r}, 0.1) with respect to logits",
                  got, jax.grad(ORACLE.infonce_loss)(logits, kind, 0.1), " (random (6, 6) logits)",
                  rtol=1e-3, atol=1e-5)
@@ -132,7 +150,7 @@ def test_infonce_matches_oracle(learner, kind):
 @pytest.mark.grades("infonce_loss", points=1)
 def test_infonce_is_smallest_for_the_right_pairing(learner):
     """Positives on the diagonal: the matched logits beat every shuffled pairing."""
-    loss = jax.jit(learner.infonce_loss, static_argnums=1)
+    loss = functools.partial(learner.run, loss_jitted)
     B = 8
     matched = logits_of(11, B, 1.0) + 4.0 * jnp.eye(B)
     for kind in KINDS:
@@ -154,6 +172,7 @@ def test_infonce_is_smallest_for_the_right_pairing(learner):
 @pytest.mark.grades("infonce_loss", points=1)
 @pytest.mark.learning
 def test_infonce_plugged_into_training_still_learns(learner):
-    jax.jit(learner.infonce_loss, static_argnums=1)(logits_of(0, 3), "symmetric", 0.1)   # fails fast
-    success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, loss_fn=learner.infonce_loss)
+    learner.run(loss_jitted, logits_of(0, 3), "symmetric", 0.1)   # fails fast
+    params = learner.run(lambda fn, seed: gradelib.train_params(gradelib.room_env(), seed, loss_fn=fn), 0)
+    success = gradelib.success_rate(gradelib.room_env(), params)
     gradelib.expect_learns("infonce_loss", success, gradelib.THRESHOLD["room"])

@@ -4,13 +4,15 @@ sample_batch(key, buffer, future, batch_size).
 Both are random, so they are graded by distribution: many fixed-seed draws, chi-square tests
 against the exact probabilities (gradelib.ALPHA), and properties every draw must satisfy.
 """
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import gradelib
-from gradelib import expect, expect_distribution, expect_shape, fail, show
+from gradelib import expect, expect_distribution, expect_shape, fail, jitted, show
 
 ORACLE = gradelib.jitted_oracle()
 SEED = 20260
@@ -57,7 +59,7 @@ def draws(fn, episode_id, gamma, n, seed):
 @pytest.mark.grades("sample_future_indices", points=1)
 def test_future_shape(learner):
     for name, e in LAYOUTS.items():
-        out = jax.jit(learner.sample_future_indices, static_argnums=2)(jax.random.PRNGKey(0), e, 0.9)
+        out = learner.run(functools.partial(jitted, static=2), jax.random.PRNGKey(0), e, 0.9)
         expect_shape("sample_future_indices", out, e.shape, f"(episode_id of shape {e.shape}, {name})")
         expect(jnp.issubdtype(out.dtype, jnp.integer),
                f"sample_future_indices: expected integer indices, got dtype {out.dtype}")
@@ -69,7 +71,7 @@ def test_future_stays_in_the_episode(learner, gamma):
     """Every draw: Delta >= 1 where the episode goes on, t' = t at its last step, never
     another episode, never past the buffer's end."""
     for name, e in LAYOUTS.items():
-        fut = draws(learner.sample_future_indices, e, gamma, 200, SEED)       # (n, T, C)
+        fut = learner.run(draws, e, gamma, 200, SEED)       # (n, T, C)
         T, C = e.shape
         t = np.arange(T)[None, :, None]
         L = steps_left(e)[None]
@@ -93,14 +95,15 @@ def test_future_stays_in_the_episode(learner, gamma):
 @pytest.mark.grades("sample_future_indices", points=3)
 @pytest.mark.parametrize("gamma", [0.3, 0.5, 0.9, 0.99])
 def test_future_offsets_are_truncated_geometric(learner, gamma):
-    check_truncated_geometric(learner.sample_future_indices, gamma, SEED)
+    check_truncated_geometric(functools.partial(learner.run, draws), gamma, SEED)
 
 
-def check_truncated_geometric(fn, gamma, seed):
-    """For steps with L = 1, 2, 3, 6 and 25 steps left: Delta ~ gamma^(k-1) on 1..L (chi-square)."""
+def check_truncated_geometric(draw, gamma, seed):
+    """For steps with L = 1, 2, 3, 6 and 25 steps left: Delta ~ gamma^(k-1) on 1..L (chi-square).
+    draw(episode_id, gamma, n, seed): n draws of the future indices (n, T, C)."""
     e = episodes([[2, 3, 4, 7, 26]] * 16, 42)   # 16 identical columns, L from 0 up to 25
     L = steps_left(e)
-    fut = draws(fn, e, gamma, 400, seed)
+    fut = draw(e, gamma, 400, seed)
     delta = fut - np.arange(e.shape[0])[None, :, None]
     for left in (1, 2, 3, 6, 25):
         rows = np.nonzero(L[:, 0] == left)[0]
@@ -119,8 +122,9 @@ def check_truncated_geometric(fn, gamma, seed):
 @pytest.mark.grades("sample_future_indices", points=1)
 @pytest.mark.learning
 def test_future_plugged_into_training_still_learns(learner):
-    draws(learner.sample_future_indices, LAYOUTS["mixed episodes"], 0.9, 2, 0)   # fails fast
-    success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, relabel=learner.sample_future_indices)
+    learner.run(draws, LAYOUTS["mixed episodes"], 0.9, 2, 0)   # fails fast
+    params = learner.run(lambda fn, seed: gradelib.train_params(gradelib.room_env(), seed, relabel=fn), 0)
+    success = gradelib.success_rate(gradelib.room_env(), params)
     gradelib.expect_learns("sample_future_indices", success, gradelib.THRESHOLD["room"])
 
 
@@ -159,8 +163,8 @@ def batches(fn, buffer, future, batch_size, n, seed):
 @pytest.mark.grades("sample_batch", points=1)
 def test_batch_shape(learner):
     T, C, filled = 12, 5, 7
-    batch = jax.jit(learner.sample_batch, static_argnums=3)(jax.random.PRNGKey(0), coded_buffer(T, C, filled),
-                                                            future_of(T, C), 9)
+    batch = learner.run(functools.partial(jitted, static=3), jax.random.PRNGKey(0), coded_buffer(T, C, filled),
+                        future_of(T, C), 9)
     for field, size in [("obs", 3), ("action", 2), ("mask", 3), ("goal", 2)]:
         if not hasattr(batch, field):
             fail(f"sample_batch should return an icrl.Batch(obs, action, mask, goal), got {type(batch).__name__}")
@@ -174,7 +178,7 @@ def test_batch_rows_belong_together(learner, which):
     """Each row's obs, action and mask come from one (t, c) of the filled rows, and its goal
     from (future[t, c], c)."""
     T, C, filled = BUFFERS[which]
-    b = batches(learner.sample_batch, coded_buffer(T, C, filled), future_of(T, C), 64, 50, SEED)
+    b = learner.run(batches, coded_buffer(T, C, filled), future_of(T, C), 64, 50, SEED)
     obs, action, mask, goal = (np.asarray(x).reshape(-1, np.shape(x)[-1]) for x in (b.obs, b.action, b.mask, b.goal))
     t, c = obs[:, 0].astype(int), obs[:, 1].astype(int)
     for what, wrong in [
@@ -198,12 +202,13 @@ def test_batch_rows_belong_together(learner, which):
 @pytest.mark.grades("sample_batch", points=2)
 @pytest.mark.parametrize("which", list(BUFFERS))
 def test_batch_draws_filled_cells_uniformly(learner, which):
-    check_uniform_batch(learner.sample_batch, which, SEED)
+    check_uniform_batch(functools.partial(learner.run, batches), which, SEED)
 
 
-def check_uniform_batch(fn, which, seed):
+def check_uniform_batch(batch_draws, which, seed):
+    """batch_draws(buffer, future, batch_size, n, seed): n batches (leaves (n, batch_size, ...))."""
     T, C, filled = BUFFERS[which]
-    b = batches(fn, coded_buffer(T, C, filled), future_of(T, C), 128, 150, seed)
+    b = batch_draws(coded_buffer(T, C, filled), future_of(T, C), 128, 150, seed)
     obs = np.asarray(b.obs).reshape(-1, 3)
     t, c = obs[:, 0].astype(int), obs[:, 1].astype(int)
     cells = (t - (T - filled)) * C + c
@@ -218,6 +223,7 @@ def check_uniform_batch(fn, which, seed):
 @pytest.mark.grades("sample_batch", points=1)
 @pytest.mark.learning
 def test_batch_plugged_into_training_still_learns(learner):
-    batches(learner.sample_batch, coded_buffer(6, 3, 4), future_of(6, 3), 4, 2, 0)   # fails fast
-    success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, sample_batch=learner.sample_batch)
+    learner.run(batches, coded_buffer(6, 3, 4), future_of(6, 3), 4, 2, 0)   # fails fast
+    params = learner.run(lambda fn, seed: gradelib.train_params(gradelib.room_env(), seed, sample_batch=fn), 0)
+    success = gradelib.success_rate(gradelib.room_env(), params)
     gradelib.expect_learns("sample_batch", success, gradelib.THRESHOLD["room"])

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import gradelib
-from gradelib import expect, expect_shape, fail, show
+from gradelib import expect, expect_shape, fail, jitted, show
 from minicrl.envs import make_env, smax, tag
 from minicrl.envs.grid import GridEnv
 
@@ -48,8 +48,19 @@ def placements(env):
     return pos, jax.vmap(env.observe)(jnp.asarray(pos))
 
 
-def achieved(m_g, obs, function, g_star):
-    goals = jax.jit(jax.vmap(m_g))(obs)
+def goals_of(make, env, obs, function):
+    """(Run on the graded side.) make(env) -> (m_g, g_star): g_star, and m_g of each joint
+    observation obs (P, N, obs_dim) -> (P, goal_dim)."""
+    m_g, g_star = goal_map(make, env, function)
+    return g_star, jax.jit(jax.vmap(m_g))(obs)
+
+
+def batched_call(fn, x):
+    """(Run on the graded side.) fn over a leading batch axis of x, jitted."""
+    return jax.jit(jax.vmap(fn))(x)
+
+
+def achieved(goals, obs, function, g_star):
     expect_shape(f"{function}: m_g(obs)", goals[0], g_star.shape,
                  f" for obs of shape {obs.shape[1:]} (it must match g_star's shape)")
     expect(np.all(np.isfinite(np.asarray(goals, np.float64))), f"{function}: m_g returned non-finite goals")
@@ -66,11 +77,11 @@ def where(env, pos):
 @pytest.mark.grades("make_rendezvous_goal", points=1)
 def test_rendezvous_shapes(learner):
     env = make_env("grid:rendezvous")
-    m_g, g_star = goal_map(learner.make_rendezvous_goal, env, "make_rendezvous_goal")
+    obs = env.reset(jax.random.PRNGKey(0))[0]
+    g_star, goals = learner.run(goals_of, env, obs[None], "make_rendezvous_goal")
     expect(g_star.ndim == 1 and g_star.shape[0] >= 1,
            f"make_rendezvous_goal: g_star should be a vector (goal_dim,), got shape {g_star.shape}")
-    obs = env.reset(jax.random.PRNGKey(0))[0]
-    expect_shape("make_rendezvous_goal: m_g(obs)", jax.jit(m_g)(obs), g_star.shape,
+    expect_shape("make_rendezvous_goal: m_g(obs)", goals[0], g_star.shape,
                  f" for one joint observation of shape {obs.shape}")
 
 
@@ -78,9 +89,9 @@ def test_rendezvous_shapes(learner):
 @pytest.mark.parametrize("layout", ["grid:rendezvous", "a 2 x 5 hall"])
 def test_rendezvous_goal_is_reached_exactly_when_agents_meet(learner, layout):
     env = make_env("grid:rendezvous") if layout == "grid:rendezvous" else gradelib.hall_env()
-    m_g, g_star = goal_map(learner.make_rendezvous_goal, env, "make_rendezvous_goal")
     pos, obs = placements(env)
-    goals = achieved(m_g, obs, "make_rendezvous_goal", g_star)
+    g_star, goals = learner.run(goals_of, env, obs, "make_rendezvous_goal")
+    goals = achieved(goals, obs, "make_rendezvous_goal", g_star)
     reached = np.all(goals == np.asarray(g_star), axis=1)
     meet = np.all(pos[:, 0] == pos[:, 1], axis=1)
     for wrong, verdict in [(meet & ~reached, "they share a cell, so m_g(obs) must equal g_star exactly"),
@@ -95,12 +106,17 @@ def test_rendezvous_goal_is_reached_exactly_when_agents_meet(learner, layout):
 @pytest.mark.learning
 def test_rendezvous_goal_trains_agents_to_meet(learner):
     env = gradelib.hall_env()
-    m_g, g_star = goal_map(learner.make_rendezvous_goal, env, "make_rendezvous_goal")
-    _, metrics = gradelib.train_and_evaluate(env, seed=0, config=gradelib.hall_config(), m_g=m_g, g_star=g_star)
-    success = float(np.mean(metrics["train_success"][-3:]))
+    params, g_star = learner.run(train_to_meet, env, 0)
+    success = gradelib.success_rate(env, params, gradelib.hall_config(), g_star=g_star, deterministic=False)
     gradelib.expect_learns("make_rendezvous_goal", success, gradelib.THRESHOLD["hall"],
-                           task="a 2 x 5 hall (two agents meet within 10 steps; 20 epochs; the mean "
-                                "success of the last 3 epochs' training episodes)")
+                           task="a 2 x 5 hall (two agents meet within 10 steps; 20 epochs; the success "
+                                "rate of the trained stochastic policy over 128 episodes)")
+
+
+def train_to_meet(make, env, seed):
+    """(Run on the graded side.) ICRL on env with the graded goal map: (params, g_star)."""
+    m_g, g_star = goal_map(make, env, "make_rendezvous_goal")
+    return gradelib.train_params(env, seed, gradelib.hall_config(), m_g=m_g, g_star=g_star), g_star
 
 
 # ----------------------------------------------------------------------------------------
@@ -113,22 +129,22 @@ SWITCH_ENVS = {"grid:switches": lambda: make_env("grid:switches"),
 @pytest.mark.grades("make_switch_goal", points=1)
 def test_switch_shapes(learner):
     env = make_env("grid:switches")
-    m_g, g_star = goal_map(learner.make_switch_goal, env, "make_switch_goal")
+    obs = env.reset(jax.random.PRNGKey(0))[0]
+    g_star, goals = learner.run(goals_of, env, obs[None], "make_switch_goal")
     expect_shape("make_switch_goal: g_star", g_star, (2,), " (one entry per switch)")
     expect(np.all(np.asarray(g_star) == 1.0), f"make_switch_goal: g_star should be all ones "
                                               f"(every switch held), got {show(g_star)}")
-    obs = env.reset(jax.random.PRNGKey(0))[0]
-    expect_shape("make_switch_goal: m_g(obs)", jax.jit(m_g)(obs), (2,), f" for obs of shape {obs.shape}")
+    expect_shape("make_switch_goal: m_g(obs)", goals[0], (2,), f" for obs of shape {obs.shape}")
 
 
 @pytest.mark.grades("make_switch_goal", points=3)
 @pytest.mark.parametrize("which", list(SWITCH_ENVS))
 def test_switch_bits_on_every_placement(learner, which):
     env = SWITCH_ENVS[which]()
-    m_g, g_star = goal_map(learner.make_switch_goal, env, "make_switch_goal")
-    expect_shape("make_switch_goal: g_star", g_star, (len(env.targets),), f" on {which} (one entry per switch)")
     pos, obs = placements(env)
-    goals = achieved(m_g, obs, "make_switch_goal", g_star)
+    g_star, goals = learner.run(goals_of, env, obs, "make_switch_goal")
+    expect_shape("make_switch_goal: g_star", g_star, (len(env.targets),), f" on {which} (one entry per switch)")
+    goals = achieved(goals, obs, "make_switch_goal", g_star)
     on = (pos[:, :, None, :] == env.targets[None, None]).all(-1)            # (P, N, targets)
     want = on.any(1).astype(np.float32)                                     # (P, targets)
     wrong = np.any(goals != want, axis=1)
@@ -150,7 +166,7 @@ def tag_obs(env, predators, prey, obstacles=None):
 
 
 def tag_goal_of(learner, obs):
-    goal = jax.jit(learner.tag_goal)(obs)
+    goal = learner.run(jitted, obs)
     expect_shape("tag_goal(obs)", goal, (1,), f" for the joint observation of shape {obs.shape}")
     return np.asarray(goal, np.float64)
 
@@ -174,7 +190,7 @@ def test_tag_shapes(learner):
         env = make_env(variant)
         obs = env.batched(4).reset(jax.random.PRNGKey(0))[0]                 # (4, N, obs_dim)
         tag_goal_of(learner, jnp.asarray(obs[0]))
-        goals = jax.jit(jax.vmap(learner.tag_goal))(jnp.asarray(obs))
+        goals = learner.run(batched_call, jnp.asarray(obs))
         expect_shape("jax.vmap(tag_goal)(obs)", goals, (4, 1), f" for a batch of {variant} observations {obs.shape}")
 
 
@@ -208,7 +224,7 @@ def test_tag_goal_on_random_layouts(learner, variant):
     pos = tag.sample_layout(rng, env, 256)
     obs = jnp.asarray(tag.observe(env, pos, rng.uniform(-1, 1, pos.shape)))   # (256, N, obs_dim)
     want = np.asarray(jax.vmap(lambda o: ORACLE.tag_m_g(env, o))(obs))
-    got = np.asarray(jax.jit(jax.vmap(learner.tag_goal))(obs), np.float64)
+    got = np.asarray(learner.run(batched_call, obs), np.float64)
     expect_shape("jax.vmap(tag_goal)(obs)", got, want.shape, f" for {obs.shape} observations")
     wrong = ~np.isclose(got, want, rtol=1e-4, atol=1e-5).all(1)
     if wrong.any():
@@ -242,7 +258,7 @@ def observe_battles(env, xy, health_fraction):
 
 
 def smax_goal_of(learner, env, obs):
-    goal = jax.jit(learner.smax_goal)(obs)
+    goal = learner.run(jitted, obs)
     expect_shape("smax_goal(obs)", goal, (env.num_agents, 1), f" for the joint observation of shape "
                  f"{obs.shape} (one goal per ally)")
     return np.asarray(goal, np.float64)
@@ -281,7 +297,7 @@ def test_smax_shapes(learner):
         xy = np.random.default_rng(0).uniform(6, 26, (env.num_units, 2))
         obs = observe_battles(env, xy, np.ones(env.num_units))
         smax_goal_of(learner, env, obs)
-        goals = jax.jit(jax.vmap(learner.smax_goal))(jnp.stack([obs, obs]))
+        goals = learner.run(batched_call, jnp.stack([obs, obs]))
         expect_shape("jax.vmap(smax_goal)(obs)", goals, (2, env.num_agents, 1),
                      f" for a batch of two {scenario} observations")
 
@@ -320,7 +336,7 @@ def test_smax_goal_on_random_battles(learner, scenario):
     health = np.where(rng.uniform(size=(B, U)) < 0.3, 0.0, rng.uniform(0.05, 1.0, (B, U)))
     obs = observe_battles(env, xy, health)                                      # (B, N, obs_dim)
     want = np.asarray(jax.vmap(lambda o: ORACLE.smax_m_g(env, o))(obs))
-    got = np.asarray(jax.jit(jax.vmap(learner.smax_goal))(obs), np.float64)
+    got = np.asarray(learner.run(batched_call, obs), np.float64)
     expect_shape("jax.vmap(smax_goal)(obs)", got, want.shape, f" for {obs.shape} observations")
     wrong = ~np.isclose(got, want, rtol=1e-4, atol=1e-5).all((1, 2))
     if wrong.any():

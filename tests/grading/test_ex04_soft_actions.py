@@ -5,13 +5,15 @@ The samplers are graded by distribution: the executed actions against softmax(lo
 any correct use of jax.random passes. Deterministic parts (log_prob, the noise-free critic
 action, the loss for a given head and key) are compared with the oracle value for value.
 """
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import gradelib
-from gradelib import expect, expect_close, expect_distribution, expect_shape, fail, show
+from gradelib import expect, expect_close, expect_distribution, expect_shape, fail, jitted, show
 from minicrl import icrl
 from minicrl.envs import ActionSpec
 
@@ -58,7 +60,7 @@ def gumbel_draws(fn, logits_row, tau, n_keys, seed, rows=64):
 @pytest.mark.grades("gumbel_softmax", points=1)
 def test_gumbel_shapes(learner):
     for B, n in [(3, 5), (1, 2), (16, 7)]:
-        out = jax.jit(learner.gumbel_softmax)(jax.random.PRNGKey(0), random_logits(0, B, n), 1.0)
+        out = learner.run(jitted, jax.random.PRNGKey(0), random_logits(0, B, n), 1.0)
         if not (isinstance(out, tuple) and len(out) == 2):
             fail(f"gumbel_softmax should return a pair (hard, soft), got {type(out).__name__}")
         for name, x in zip(("hard", "soft"), out):
@@ -68,7 +70,7 @@ def test_gumbel_shapes(learner):
 @pytest.mark.grades("gumbel_softmax", points=1)
 @pytest.mark.parametrize("tau", [0.5, 1.0, 2.0])
 def test_gumbel_hard_is_the_one_hot_of_the_soft_argmax(learner, tau):
-    hard, soft = gumbel_draws(learner.gumbel_softmax, LOGITS, tau, 4, SEED, rows=16)
+    hard, soft = learner.run(gumbel_draws, LOGITS, tau, 4, SEED, rows=16)
     inputs = f" (logits {show(LOGITS)}, tau {tau})"
     near = lambda x, v: np.abs(x - v) < 1e-5     # straight-through arithmetic may round by an ulp
     expect(np.all(near(hard, 0) | near(hard, 1)) and np.all(near(hard.sum(1), 1)),
@@ -87,9 +89,7 @@ def test_gumbel_gradient_is_straight_through(learner):
     key, logits = jax.random.PRNGKey(3), random_logits(3, 6, 5)
     w = jax.random.normal(jax.random.PRNGKey(4), (6, 5))
     for tau in (0.5, 1.0):
-        grads = jax.jit(jax.grad(lambda l, i: (w * learner.gumbel_softmax(key, l, tau)[i]).sum()),
-                        static_argnums=1)
-        g_hard, g_soft = grads(logits, 0), grads(logits, 1)
+        g_hard, g_soft = learner.run(gumbel_gradients, key, logits, w, tau)
         expect(np.abs(np.asarray(g_soft)).max() > 1e-6,
                f"gumbel_softmax (tau {tau}): the gradient of sum(w * soft) with respect to the logits is zero")
         expect_close(f"gumbel_softmax (tau {tau}): the gradient of sum(w * hard)", g_hard, g_soft,
@@ -100,13 +100,20 @@ def test_gumbel_gradient_is_straight_through(learner):
 @pytest.mark.grades("gumbel_softmax", points=2)
 @pytest.mark.parametrize("tau", [0.5, 1.0, 3.0])
 def test_gumbel_samples_follow_softmax(learner, tau):
-    check_gumbel_distribution(learner.gumbel_softmax, tau, SEED)
+    check_gumbel_distribution(functools.partial(learner.run, gumbel_draws), tau, SEED)
 
 
-def check_gumbel_distribution(fn, tau, seed):
-    """argmax of the sample ~ softmax(logits) at any tau; soft ~ the oracle's (KS)."""
+def gumbel_gradients(fn, key, logits, w, tau):
+    """The gradients of sum(w * hard) and of sum(w * soft) with respect to the logits."""
+    grads = jax.jit(jax.grad(lambda l, i: (w * fn(key, l, tau)[i]).sum()), static_argnums=1)
+    return grads(logits, 0), grads(logits, 1)
+
+
+def check_gumbel_distribution(draw, tau, seed):
+    """argmax of the sample ~ softmax(logits) at any tau; soft ~ the oracle's (KS).
+    draw(logits_row, tau, n_keys, seed): gumbel_draws of the graded function."""
     logits = jnp.where(MASK, LOGITS, -1e9)
-    hard, soft = gumbel_draws(fn, logits, tau, 100, seed)
+    hard, soft = draw(logits, tau, 100, seed)
     expect_distribution("gumbel_softmax", np.bincount(hard.argmax(1), minlength=5), jax.nn.softmax(logits),
                         f" (logits {show(logits)}, tau {tau}): the argmax of the sample should be "
                         f"distributed as softmax(logits)", labels=[f"action {i}" for i in range(5)])
@@ -118,10 +125,14 @@ def check_gumbel_distribution(fn, tau, seed):
 @pytest.mark.grades("gumbel_softmax", points=1)
 @pytest.mark.learning
 def test_gumbel_plugged_into_training_still_learns(learner):
-    gumbel_draws(learner.gumbel_softmax, LOGITS, 1.0, 2, 0, rows=2)   # fails fast
-    with gradelib.Patched([(icrl, "gumbel_softmax", learner.gumbel_softmax)]):  # discrete_head calls it
-        success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0)
+    learner.run(gumbel_draws, LOGITS, 1.0, 2, 0, rows=2)   # fails fast
+    success = gradelib.success_rate(gradelib.room_env(), learner.run(train_with_gumbel, 0))
     gradelib.expect_learns("gumbel_softmax", success, gradelib.THRESHOLD["room"])
+
+
+def train_with_gumbel(gumbel_softmax, seed):
+    with gradelib.Patched([(icrl, "gumbel_softmax", gumbel_softmax)]):  # discrete_head calls it
+        return gradelib.train_params(gradelib.room_env(), seed)
 
 
 # ----------------------------------------------------------------------------------------
@@ -145,7 +156,7 @@ def test_head_shapes(learner):
     for mode in MODES:
         for mask_name, mask in [("(B, n) bool", random_mask(1, B, n)), ("(B, 0)", jnp.zeros((B, 0), bool)),
                                 ("None", None)]:
-            res = head(learner.discrete_head, jax.random.PRNGKey(0), out, mask, mode)
+            res = learner.run(head, jax.random.PRNGKey(0), out, mask, mode)
             inputs = f" (out ({B}, {n}), mask {mask_name}, critic_action {mode!r})"
             for field, shape in [("action", (B,)), ("critic_action", (B, n)), ("log_prob", (B,))]:
                 if not hasattr(res, field):
@@ -164,7 +175,7 @@ def test_head_log_prob_softmax_and_deterministic_action_match_oracle(learner, se
     for mask_name, mask in [("random (B, n) mask", random_mask(seed, B, n)), ("no mask (B, 0)", jnp.zeros((B, 0), bool))]:
         key = jax.random.PRNGKey(seed)
         inputs = f" (random ({B}, {n}) logits, {mask_name}, seed {seed})"
-        got = head(learner.discrete_head, key, out, mask, "softmax", deterministic=True)
+        got = learner.run(head, key, out, mask, "softmax", deterministic=True)
         want = ORACLE.discrete_head(key, out, mask, config("softmax"), True)
         expect_close("discrete_head(...).log_prob", got.log_prob, want.log_prob,
                      f"{inputs}: log_prob is the exact E_pi[log pi] = sum_a pi(a) log pi(a) of the masked "
@@ -181,7 +192,7 @@ def test_head_relaxed_and_onehot_critic_actions(learner):
     B, n = 32, 5
     out, mask = random_logits(5, B, n), random_mask(5, B, n)
     key = jax.random.PRNGKey(5)
-    relaxed = head(learner.discrete_head, key, out, mask, "relaxed")
+    relaxed = learner.run(head, key, out, mask, "relaxed")
     ca, a = np.asarray(relaxed.critic_action), np.asarray(relaxed.action)
     inputs = f" (random ({B}, {n}) logits and mask)"
     expect(np.allclose(ca.sum(1), 1, atol=1e-5) and np.all(ca >= 0),
@@ -193,13 +204,12 @@ def test_head_relaxed_and_onehot_critic_actions(learner):
     expect(np.all(ca.argmax(1) == a),
            f"discrete_head(critic_action 'relaxed'){inputs}: the executed action must be the argmax of the "
            f"relaxed sample; actions {show(a[:6])}, argmax of critic_action {show(ca.argmax(1)[:6])}")
-    onehot = head(learner.discrete_head, key, out, mask, "onehot")
+    onehot = learner.run(head, key, out, mask, "onehot")
     expect_close("discrete_head(critic_action 'onehot').critic_action", onehot.critic_action,
                  jax.nn.one_hot(onehot.action, n), f"{inputs}: the one-hot of the executed action", atol=1e-5)
     w = jax.random.normal(jax.random.PRNGKey(6), (B, n))
     for mode in ("relaxed", "onehot"):
-        g = jax.jit(jax.grad(lambda o: (w * learner.discrete_head(key, o, mask, config(mode))
-                                        .critic_action).sum()))(out)
+        g = learner.run(head_gradient, key, out, mask, w, mode)
         expect(np.all(np.isfinite(g)) and np.abs(np.asarray(g)).max() > 1e-6,
                f"discrete_head(critic_action {mode!r}){inputs}: the gradient of the critic action with "
                f"respect to the logits is zero (or not finite): the actor could not learn through it "
@@ -209,14 +219,14 @@ def test_head_relaxed_and_onehot_critic_actions(learner):
 @pytest.mark.grades("discrete_head", points=2)
 def test_head_never_samples_a_masked_action(learner):
     for mode in ("relaxed", "onehot"):
-        actions, ca = head_draws(learner.discrete_head, mode, 1.0, 30, SEED)
+        actions, ca = learner.run(head_draws, mode, 1.0, 30, SEED)
         expect(not np.any(actions == 2), f"discrete_head(critic_action {mode!r}): with mask {show(MASK)} "
                                          f"the masked action 2 was sampled {int(np.sum(actions == 2))} times "
                                          f"in {len(actions)} draws")
         expect(np.all(ca[:, 2] < 1e-6), f"discrete_head(critic_action {mode!r}): the critic action gives the "
                                         f"masked action 2 a weight up to {ca[:, 2].max():.3g}; expected 0")
     B, n = 4, 5                                   # a fully masked row: finite, any action
-    res = head(learner.discrete_head, jax.random.PRNGKey(1), random_logits(2, B, n),
+    res = learner.run(head, jax.random.PRNGKey(1), random_logits(2, B, n),
                jnp.zeros((B, n), bool).at[1:, 0].set(True))
     for field in ("critic_action", "log_prob"):
         x = np.asarray(getattr(res, field), np.float64)
@@ -229,11 +239,17 @@ def test_head_never_samples_a_masked_action(learner):
 @pytest.mark.grades("discrete_head", points=2)
 @pytest.mark.parametrize("tau", [0.5, 2.0])
 def test_head_samples_follow_the_masked_policy(learner, tau):
-    check_head_distribution(learner.discrete_head, tau, SEED)
+    check_head_distribution(functools.partial(learner.run, head_draws), tau, SEED)
 
 
-def check_head_distribution(fn, tau, seed):
-    actions, ca = head_draws(fn, "relaxed", tau, 100, seed)
+def head_gradient(fn, key, out, mask, w, mode):
+    """The gradient of sum(w * critic_action) with respect to the logits."""
+    return jax.jit(jax.grad(lambda o: (w * fn(key, o, mask, config(mode)).critic_action).sum()))(out)
+
+
+def check_head_distribution(draw, tau, seed):
+    """draw(mode, tau, n_keys, seed): head_draws of the graded function."""
+    actions, ca = draw("relaxed", tau, 100, seed)
     probs = jax.nn.softmax(jnp.where(MASK, LOGITS, -1e9))
     expect_distribution("discrete_head", np.bincount(actions, minlength=5), probs,
                         f" (logits {show(LOGITS)}, mask {show(MASK)}, tau {tau}): actions should follow the "
@@ -246,8 +262,9 @@ def check_head_distribution(fn, tau, seed):
 @pytest.mark.grades("discrete_head", points=1)
 @pytest.mark.learning
 def test_head_plugged_into_training_still_learns(learner):
-    head_draws(learner.discrete_head, "relaxed", 1.0, 2, 0, rows=2)   # fails fast
-    success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, head=learner.discrete_head)
+    learner.run(head_draws, "relaxed", 1.0, 2, 0, rows=2)   # fails fast
+    params = learner.run(lambda fn, seed: gradelib.train_params(gradelib.room_env(), seed, head=fn), 0)
+    success = gradelib.success_rate(gradelib.room_env(), params)
     gradelib.expect_learns("discrete_head", success, gradelib.THRESHOLD["room"])
 
 
@@ -264,14 +281,18 @@ def actor_setup(seed, log_alpha, B=24, obs_dim=6, goal_dim=3, n=5):
     return params, batch, k[4]
 
 
-def learner_actor(fn):
-    return jax.jit(fn, static_argnums=(4, 5))
+actor_jitted = functools.partial(jitted, static=(4, 5))     # actor_loss(..., config, head)
+
+
+def actor_gradient(fn, actor_params, params, key, batch, cfg, head):
+    """The gradient of the loss with respect to actor_params."""
+    return jax.jit(jax.grad(lambda ap, p: fn(ap, p, key, batch, cfg, head)[0]))(actor_params, params)
 
 
 @pytest.mark.grades("actor_loss", points=1)
 def test_actor_loss_returns_two_scalars(learner):
     params, batch, key = actor_setup(0, 0.0)
-    out = learner_actor(learner.actor_loss)(params["actor"], params, key, batch, config(), PLAIN.discrete_head)
+    out = learner.run(actor_jitted, params["actor"], params, key, batch, config(), PLAIN.discrete_head)
     if not (isinstance(out, tuple) and len(out) == 2):
         fail(f"actor_loss should return a pair (loss, entropy), got {type(out).__name__}")
     for name, x in zip(("loss", "entropy"), out):
@@ -286,15 +307,14 @@ def test_actor_loss_and_gradient_match_oracle(learner, mode):
         cfg = config(mode)
         inputs = (f" (random params and batch of 24, log_alpha {log_alpha}, head discrete_head with "
                   f"critic_action {mode!r}, the same key, seed {seed})")
-        got = learner_actor(learner.actor_loss)(params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
+        got = learner.run(actor_jitted, params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
         want = ORACLE.actor_loss(params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
         expect_close("actor_loss(...) loss", got[0], want[0],
                      f"{inputs}: mean(alpha * log_prob - f(o, critic_action, g))", rtol=1e-4, atol=1e-4)
         expect_close("actor_loss(...) entropy", got[1], want[1], f"{inputs}: -mean(log_prob)", rtol=1e-4, atol=1e-4)
-        grad = jax.jit(jax.grad(lambda ap, p: learner.actor_loss(ap, p, key, batch, cfg, PLAIN.discrete_head)[0]))
-        want_grad = jax.grad(lambda ap, p: PLAIN.actor_loss(ap, p, key, batch, cfg, PLAIN.discrete_head)[0])
-        for (path, g), w in zip(jax.tree_util.tree_flatten_with_path(grad(params["actor"], params))[0],
-                                jax.tree.leaves(want_grad(params["actor"], params))):
+        grad = learner.run(actor_gradient, params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
+        want_grad = actor_gradient(PLAIN.actor_loss, params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
+        for (path, g), w in zip(jax.tree_util.tree_flatten_with_path(grad)[0], jax.tree.leaves(want_grad)):
             expect_close(f"the gradient of actor_loss with respect to actor_params{jax.tree_util.keystr(path)}",
                          g, w, inputs, rtol=1e-3, atol=1e-5)
 
@@ -304,8 +324,7 @@ def test_actor_gradient_reaches_the_actor_through_the_soft_action(learner):
     """With alpha ~ 0 only the critic term is left: its gradient must reach the actor."""
     params, batch, key = actor_setup(4, -30.0)
     for mode in ("relaxed", "softmax"):
-        grad = jax.jit(jax.grad(lambda ap: learner.actor_loss(ap, params, key, batch, config(mode),
-                                                              PLAIN.discrete_head)[0]))(params["actor"])
+        grad = learner.run(actor_gradient, params["actor"], params, key, batch, config(mode), PLAIN.discrete_head)
         size = max(float(np.abs(np.asarray(g)).max()) for g in jax.tree.leaves(grad))
         expect(size > 1e-6, f"actor_loss with alpha = exp(-30) ~ 0 (critic_action {mode!r}): the gradient "
                             f"with respect to actor_params is zero, so the critic cannot teach the actor; "
@@ -316,6 +335,7 @@ def test_actor_gradient_reaches_the_actor_through_the_soft_action(learner):
 @pytest.mark.learning
 def test_actor_loss_plugged_into_training_still_learns(learner):
     params, batch, key = actor_setup(0, 0.0)                           # fails fast
-    learner_actor(learner.actor_loss)(params["actor"], params, key, batch, config(), PLAIN.discrete_head)
-    success, _ = gradelib.train_and_evaluate(gradelib.room_env(), seed=0, actor_loss=learner.actor_loss)
+    learner.run(actor_jitted, params["actor"], params, key, batch, config(), PLAIN.discrete_head)
+    params = learner.run(lambda fn, seed: gradelib.train_params(gradelib.room_env(), seed, actor_loss=fn), 0)
+    success = gradelib.success_rate(gradelib.room_env(), params)
     gradelib.expect_learns("actor_loss", success, gradelib.THRESHOLD["room"])
