@@ -13,6 +13,7 @@ child dies, and gives that function's remaining tests the same reason at once.
 from __future__ import annotations
 
 import base64
+import collections
 import functools
 import hashlib
 import importlib.util
@@ -21,10 +22,14 @@ import json
 import math
 import os
 import pathlib
+import pwd
+import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+import traceback
 from types import SimpleNamespace
 
 import numpy as np
@@ -401,7 +406,6 @@ def describe_error(e, function):
         return "error", str(e)
     name = type(e).__name__
     first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-    import traceback
     graded = [f for f in traceback.extract_tb(e.__traceback__)
               if "/tests/grading/" not in f.filename and f.filename.endswith(tuple(f"{ex}.py" for ex in EXERCISES))]
     where = f" at line {graded[-1].lineno} of {pathlib.Path(graded[-1].filename).name}: `{graded[-1].line}`" \
@@ -441,7 +445,6 @@ def decode(x):
     if "array" in x:
         return np.load(io.BytesIO(base64.b64decode(x["array"])), allow_pickle=False)
     if "namedtuple" in x:
-        import collections
         return collections.namedtuple(x["namedtuple"], x["fields"])(*map(decode, x["items"]))
     if "tuple" in x:
         return tuple(map(decode, x["tuple"]))
@@ -601,7 +604,6 @@ def file_lines(path):
 
 def pipe_lines(fd):
     """A pipe's lines so far, read by a thread (the child writes to the other end)."""
-    import threading
     lines = []
 
     def read():
@@ -645,7 +647,6 @@ def record_exercise(test_file, impls, workdir, nodeids, limits, deadline, skip_l
     outdir = workdir / "graded"                  # the only place the graded code may write
     outdir.mkdir(exist_ok=True)
     if user:                                     # it may enter workdir, not list or write it
-        import pwd
         entry = pwd.getpwnam(user)
         os.chown(outdir, entry.pw_uid, entry.pw_gid)
         os.chmod(workdir, 0o711)
@@ -728,7 +729,6 @@ def run_exercise(test_file, impls, nodeids=None, test_limit=TEST_LIMIT, learning
     try:
         return grade_in(workdir, test_file, impls, nodeids, limits, deadline, skip_learning, user, log)
     finally:
-        import shutil
         shutil.rmtree(workdir, ignore_errors=True)
 
 
