@@ -24,7 +24,9 @@ battles' win rate since the last one), and prints <stem>_win_rate (the median ov
 of each run's mean of its last 3 evaluations), <stem>_seed<k>_win_rate,
 <stem>_env_steps_to_first_train_win (median; inf when most runs never win),
 <stem>_seeds_with_a_train_win, <stem>_env_steps (median at the end), and ICRL's probability
-of improvement over each baseline on the same engine and map.
+of improvement over each baseline on the same engine and map; for each JaxMARL stem with a
+SMAX-lite twin, <stem>_vs_smax_win_rate_gap_at_equal_steps (the medians' difference at the
+smaller final step count of both, <stem>_vs_smax_equal_env_steps).
 
 Throughput: env steps per second with random valid actions, the policy and env.step inside
 one jit-compiled lax.scan over vmapped environments (a reset is computed on every step in
@@ -412,6 +414,21 @@ def report(merged):
                 p, lo, hi = probability_of_improvement(scores[a], scores[b])
                 name = f"{prefix}_{mine}_vs_{theirs}_prob_improvement"
                 print(f"{name}: {p:.3f}\n{name}_lo: {lo:.3f}\n{name}_hi: {hi:.3f}")
+    # learning fidelity: each JaxMARL stem against its SMAX-lite twin at equal env steps
+    for stem in merged:
+        twin = "smax" + stem[len("jaxmarl"):]
+        if stem.startswith("jaxmarl_") and twin in merged:
+            steps, gap = equal_steps_gap(merged[stem]["runs"], merged[twin]["runs"])
+            print(f"{stem}_vs_smax_equal_env_steps: {steps:.0f}\n"
+                  f"{stem}_vs_smax_win_rate_gap_at_equal_steps: {gap:.3f}")
+
+
+def equal_steps_gap(runs, twin_runs):
+    """Both stems' curves interpolated up to the smaller final step count S of all their
+    runs: (S, median win rate at S of `runs` minus that of `twin_runs`)."""
+    steps = min(r["env_steps"][-1] for r in [*runs, *twin_runs])
+    at = lambda rs: np.median([np.interp(steps, r["env_steps"], r["win_rate"]) for r in rs])
+    return steps, float(at(runs) - at(twin_runs))
 
 
 def main():
