@@ -108,8 +108,9 @@ def check_config(config: Config) -> None:
 # min, against 0.76-0.77 before (a first prototype's lesson named this knob). Tuning seeds: 0
 # and 1, on which every choice above was made (target_entropy on both), so the figures a
 # target is judged on use seeds 10, 11 and 12 (benchmarks/smax.py --seeds). Tried since on
-# seeds 0 and 1, 15 min each, and kept out: target_entropy 0.25, 80 updates per epoch, lr 5e-4
-# (benchmarks/results/smax_tuning_3m.txt: none beat these settings' 0.786 and 0.807).
+# seeds 0 and 1, 15 min each, and kept out: target_entropy 0.25, 80 updates per epoch, lr 5e-4,
+# hidden (512, 512) (benchmarks/results/smax_tuning_3m.txt: none beat these settings' 0.786
+# and 0.807).
 PRESETS = {
     "grid": {},
     "tag": dict(num_envs=64, unroll_length=16, updates_per_epoch=16, min_replay=50, eval_every=20),
