@@ -63,7 +63,7 @@ def seed_bands(ax, metrics, key="eval_success", label=None, color=None):
     with np.errstate(all="ignore"):
         mean, std = np.nanmean(values[:, shown], 0), np.nanstd(values[:, shown], 0)
     n = len(values)
-    line, = ax.plot(steps[shown], mean, color=color, label=f"{label or key} ({n} seeds)")
+    line, = ax.plot(steps[shown], mean, color=color, label=f"{label or key} ({n} seed{'s' * (n != 1)})")
     ax.fill_between(steps[shown], mean - std, mean + std, color=line.get_color(), alpha=0.2)
     ax.set(xlabel="environment steps", ylabel=key.replace("_", " "))
     ax.xaxis.set_major_formatter(STEPS)
