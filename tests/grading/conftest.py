@@ -44,8 +44,9 @@ def pytest_addoption(parser):
     group.addoption("--results-json", default=None, help="write the grade as Gradescope JSON here")
     group.addoption("--grading-timeout", type=float, default=gradelib.TEST_LIMIT,
                     help="seconds one unit test may run before its function is failed (learning "
-                         f"checks: {gradelib.LEARNING_LIMIT / gradelib.TEST_LIMIT:g}x; a child's start-up: "
-                         f"{gradelib.STARTUP_LIMIT / gradelib.TEST_LIMIT:g}x)")
+                         f"checks: {gradelib.LEARNING_LIMIT / gradelib.TEST_LIMIT:g}x; a child's start-up "
+                         f"and the time between tests: {gradelib.STARTUP_LIMIT / gradelib.TEST_LIMIT:g}x, "
+                         f"never under {gradelib.STARTUP_LIMIT:g} s, since that is the grader's own work)")
     group.addoption("--grading-deadline", type=float, default=None,
                     help="seconds for the whole submission; what is not graded by then scores 0")
     group.addoption("--grading-log", default=None,
@@ -329,7 +330,7 @@ def start_child(config, test_file):
                 results.update(gradelib.run_exercise(
                     test_file, [{"name": impl.name, "dir": str(impl), "functions": None}], nodeids=mine,
                     test_limit=limit, learning_limit=scale * gradelib.LEARNING_LIMIT,
-                    startup_limit=scale * gradelib.STARTUP_LIMIT, deadline=config._grading_deadline,
+                    startup_limit=max(1, scale) * gradelib.STARTUP_LIMIT, deadline=config._grading_deadline,
                     user=option(config, "grading_user"), log=log))
             except Exception as error:      # the grader's own failure: every test of the file says so
                 results["<start-up>"] = {"passed": False, "message": f"the grader failed: {error!r}"}

@@ -558,7 +558,8 @@ def read_records(path):
 # Running one exercise: the recording child (watched), then the checking child
 # ----------------------------------------------------------------------------------------
 # Defaults sized for Gradescope (10 minutes for a submission, half a vCPU): seconds one unit
-# test, one learning check and one child's start-up (JAX and the graded file) may take.
+# test, one learning check, and one child's start-up (Python, pytest, JAX) or the time between
+# its tests may take.
 TEST_LIMIT, LEARNING_LIMIT, STARTUP_LIMIT = 30.0, 120.0, 60.0
 CHILD_PEAK_MB = 650        # a child's peak RSS, measured on the learning checks (README)
 
@@ -666,10 +667,13 @@ def record_exercise(test_file, impls, workdir, nodeids, limits, deadline, skip_l
             log(f"{pathlib.Path(test_file).name}: recording child {attempt} starts")
 
         def on_event(e):
+            # The graded code runs between "importing" and "imported", and between a test's
+            # "start" and "end": those get the test's limit. The time outside them is pytest's
+            # and the grader's own work, which gets the start-up limit.
             nonlocal collected
             if e["event"] == "collected":
                 collected = collected or [tuple(k) for k in e["keys"]]
-                return None
+                return limits["startup"]
             if e["event"] in ("start", "importing"):
                 state["current"] = e
                 return limits["learning"] if e.get("learning") else limits["test"]
@@ -677,7 +681,7 @@ def record_exercise(test_file, impls, workdir, nodeids, limits, deadline, skip_l
                 if e["event"] == "end":
                     done.add(e["key"])
                 state["current"] = None
-                return limits["test"]
+                return limits["startup"]
             return None
         with open(workdir / f"record{attempt}.txt", "w") as out, \
                 Child(pytest_cmd(test_file, spec_path), out, env, user) as child:
