@@ -166,42 +166,33 @@ def test_attacks_and_borrowed_answers_lose_only_their_own(bundle, tmp_path):
     assert report["output"].splitlines()[1].startswith("1. infonce_loss"), report["output"][:500]
 
 
-def test_stubs_a_syntax_error_and_a_missing_file_lose_only_their_own(bundle, tmp_path):
-    report, log, _ = autograde(bundle, tmp_path, {
-        **files(ROOT / "exercises", "ex01_infonce"),
-        "ex02_relabeling.py": "def sample_future_indices(key, episode_id, gamma)\n    return 0\n",
-        **files(ROOT / "solutions", "ex04_soft_actions")}, "--grading-no-learning")
-    by_exercise, _ = points(report)
-    assert by_exercise["ex04_soft_actions"][0] == by_exercise["ex04_soft_actions"][1] > 0, by_exercise
-    for t in report["tests"]:
-        want = {"ex01": "NotImplementedError", "ex02": "SyntaxError", "ex03": "not in the graded folder"}
-        if t["name"][:4] in want:
-            assert t["score"] == 0 and want[t["name"][:4]] in t["output"], t
-
-
 def test_every_function_hanging_costs_one_timeout_per_function(tmp_path):
-    """11 functions that never return, 2 s each: one timeout per function, not per test."""
+    """The 4 functions of ex01 and ex02 never return, 2 s each: one timeout per function, not
+    per test. (The deadline test below hangs all 11.)"""
+    hanging = {e: gradelib.EXERCISES[e] for e in ("ex01_infonce", "ex02_relabeling")}
     folder = tmp_path / "hangs"
     folder.mkdir()
-    for exercise, functions in gradelib.EXERCISES.items():
+    for exercise, functions in hanging.items():
         (folder / f"{exercise}.py").write_text("\n\n".join(HANG.format(name=f) for f in functions))
     report_path, log = tmp_path / "results.json", tmp_path / "grading.log"
     start = time.monotonic()
-    run = subprocess.run([sys.executable, "-m", "pytest", str(ROOT / "tests" / "grading"), "-q", "-p",
+    run = subprocess.run([sys.executable, "-m", "pytest",
+                          *[str(ROOT / "tests" / "grading" / f"test_{e}.py") for e in hanging], "-q", "-p",
                           "no:cacheprovider", "-o", "addopts=", "--impl", str(folder), "--results-json",
                           str(report_path), "--grading-timeout", "2", "--grading-deadline", "900",
                           "--grading-log", str(log)], cwd=ROOT, capture_output=True, text=True, timeout=1200)
     seconds = time.monotonic() - start
     report = json.loads(report_path.read_text())
-    assert report["score"] == 0 and len(report["tests"]) >= 30, run.stdout[-2000:]
+    assert report["score"] == 0 and len(report["tests"]) >= 10, run.stdout[-2000:]
+    assert {t["name"].split(": ")[0] for t in report["tests"]} == set(hanging), run.stdout[-2000:]
     for t in report["tests"]:
         function = t["name"].split(": ")[1]
         assert f"{function}: timed out" in t["output"], t
     # one recording child per hang: each timeout ends its function, whose other tests fail at once
     starts = [line for line in log.read_text().splitlines() if "recording child" in line]
-    print(f"{len(report['tests'])} tests, {len(gradelib.FUNCTION_TO_EXERCISE)} functions, "
-          f"{len(starts)} child starts, {seconds:.0f} s")
-    assert len(starts) == sum(len(f) for f in gradelib.EXERCISES.values()), sorted(starts)
+    functions = sum(len(f) for f in hanging.values())
+    print(f"{len(report['tests'])} tests, {functions} functions, {len(starts)} child starts, {seconds:.0f} s")
+    assert len(starts) == functions, sorted(starts)
 
 
 def test_the_global_deadline_ends_grading(tmp_path):

@@ -24,16 +24,16 @@ from minicrl import icrl, ppo
 
 small = dict(num_envs=8, unroll_length=8, num_epochs=20, eval_envs=8, eval_every=10, verbose=False)
 out = {"devices": len(jax.local_devices())}
-for env in ("grid:switches", "smax:tiny"):
-    for seeds in (2, 4):
-        keys = jax.random.split(jax.random.PRNGKey(3), seeds)
-        config = icrl.Config(env=env, min_replay=8, updates_per_epoch=2, batch_size=32, **small)
-        params, metrics = icrl.train_seeds(config, keys)
-        leaves = jax.tree.leaves(params)
-        out[f"icrl {env} {seeds}"] = {
-            "leaves": [np.asarray(x).tolist() for x in leaves[:3]] + [np.asarray(leaves[-1]).tolist()],
-            "critic_loss": np.asarray(metrics["critic_loss"]).tolist(),
-            "placed_on": sorted({len(x.sharding.device_set) for x in leaves})}
+# 4 seeds: two per device, so both the split over devices and the vmap within one are tried;
+# smax:tiny (a marine against a zergling) adds action masks and episodes of varied length.
+keys = jax.random.split(jax.random.PRNGKey(3), 4)
+config = icrl.Config(env="smax:tiny", min_replay=8, updates_per_epoch=2, batch_size=32, **small)
+params, metrics = icrl.train_seeds(config, keys)
+leaves = jax.tree.leaves(params)
+out["icrl smax:tiny 4"] = {
+    "leaves": [np.asarray(x).tolist() for x in leaves[:3]] + [np.asarray(leaves[-1]).tolist()],
+    "critic_loss": np.asarray(metrics["critic_loss"]).tolist(),
+    "placed_on": sorted({len(x.sharding.device_set) for x in leaves})}
 params, _ = ppo.train_seeds(ppo.Config(env="grid:switches", **{**small, "num_epochs": 1}), keys[:2])
 out["ppo placed_on"] = sorted({len(x.sharding.device_set) for x in jax.tree.leaves(params)})
 icrl.place_seeds(jax.random.split(jax.random.PRNGKey(3), 3))   # 3 seeds on 2 devices: falls back

@@ -1,10 +1,11 @@
 """Tests of the grader in tests/grading (make test runs them; a learner's `make grade` does not).
 
-- the shipped stubs fail every grading test, naming NotImplementedError, and the JSON report
-  reads back with score 0;
+- the shipped stubs fail every grading test, naming NotImplementedError (graded in the same
+  child as the other answers, since the grader runs many impls at once);
 - three other correct answers per function (fixtures/alt_*) score full marks;
 - every plausible wrong answer in mutants.py is caught by a failed check, not by a crash;
-- a hanging import, a syntax error, an endless loop and a crash cost only their own tests.
+- a hanging import, a syntax error, a missing file, a crash and an endless loop cost only
+  their own tests.
 The learning checks are left out here (they are run on solutions/ by the grader itself, and
 over 5 seeds by false_fail_rate.py --learning).
 """
@@ -35,24 +36,16 @@ def grade(impl, tmp_path, *args, env=None):
     return run, json.loads(report.read_text()) if report.exists() else None
 
 
-@pytest.mark.timeout(3600)    # the grader's own watchdog limits every test it runs
-def test_shipped_exercises_are_unsolved(tmp_path):
-    run, report = grade("exercises", tmp_path)
-    assert report is not None, f"no JSON report was written:\n{run.stdout[-3000:]}"
-    assert report["score"] == 0 and sum(t["max_score"] for t in report["tests"]) > 0, f"the stubs score {report['score']}"
-    assert len(report["tests"]) >= 30
-    for test in report["tests"]:
-        assert test["score"] == 0, f"{test['name']} passes on the stubs"
-        assert "NotImplementedError" in test["output"], f"{test['name']}: {test['output'][:300]}"
-    for exercise in gradelib.EXERCISES:
-        assert f"{exercise}: 0/" in run.stdout, run.stdout[-2000:]
-
-
-@pytest.mark.timeout(3600)
-@pytest.mark.parametrize("exercise", list(gradelib.EXERCISES))
-def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path):
+@pytest.fixture(scope="module", params=[pytest.param(e, marks=pytest.mark.xdist_group(f"grader {e}"))
+                                        for e in gradelib.EXERCISES])
+def graded(request, tmp_path_factory):
+    """One exercise graded once, in one recording child, for every impl at once: the shipped
+    stubs, the other correct answers, each mutant (its own function only) and the cheat.
+    Returns (exercise, mutants, {impl name: [result, ...]})."""
+    exercise, tmp_path = request.param, tmp_path_factory.mktemp(request.param)
     mutants = [m for m in MUTANTS if m.exercise == exercise]
-    impls = [{"name": a, "dir": str(FIXTURES / a), "functions": None} for a in ALTERNATIVES]
+    impls = [{"name": a, "dir": str(FIXTURES / a), "functions": None} for a in ["exercises", *ALTERNATIVES]]
+    impls[0]["dir"] = str(gradelib.ROOT / "exercises")
     for i, m in enumerate(mutants):
         impls.append({"name": f"mutant{i}", "dir": str(write_mutant(m, tmp_path / f"mutant{i}")),
                       "functions": [m.function]})
@@ -63,6 +56,22 @@ def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path
     by_impl = {}
     for r in results.values():
         by_impl.setdefault(r.get("impl"), []).append(r)
+    return exercise, mutants, by_impl
+
+
+@pytest.mark.timeout(3600)    # the grader's own watchdog limits every test it runs
+def test_shipped_exercises_are_unsolved(graded):
+    exercise, _, by_impl = graded
+    stubs = by_impl.get("exercises", [])
+    assert stubs and len(stubs) == len(by_impl["alt_a"]), f"{exercise}: {len(stubs)} tests graded the stubs"
+    for r in stubs:
+        assert not r["passed"], f"{r['key']} passes on the stubs"
+        assert "NotImplementedError" in r["message"], f"{r['key']}: {r['message'][:300]}"
+
+
+@pytest.mark.timeout(3600)
+def test_alternatives_score_full_marks_and_mutants_are_caught(graded):
+    exercise, mutants, by_impl = graded
     for alt in ALTERNATIVES:
         failed = [f"{r['key']}: {r['message'][:300]}" for r in by_impl.get(alt, []) if not r["passed"]]
         assert by_impl.get(alt) and not failed, f"the correct answer {alt} fails:\n" + "\n".join(failed)
@@ -83,16 +92,19 @@ def test_alternatives_score_full_marks_and_mutants_are_caught(exercise, tmp_path
 
 @pytest.mark.timeout(3600)
 def test_broken_submissions_cost_only_their_own_points(tmp_path):
-    run, report = grade(None, tmp_path, "-k", "shape", "--grading-timeout", "15",
+    """fixtures/broken, named by MINICRL_IMPL: an import that never ends (ex01), a syntax error
+    (ex02), a missing file (ex03), and in ex04 a crash, then a stub, then an endless loop in jit."""
+    run, report = grade(None, tmp_path, "-k", "shape or two_scalars", "--grading-timeout", "6",
                         env={"MINICRL_IMPL": str(FIXTURES / "broken")})
     assert report is not None, f"no report after a hang and a crash:\n{run.stdout[-3000:]}"
     outputs = {t["name"]: t["output"] for t in report["tests"]}
-    text = "\n".join(outputs.values())
     for exercise in gradelib.EXERCISES:
         assert f"{exercise}: 0/" in run.stdout, run.stdout[-2000:]
-    assert "importing" in text and "timed out" in text, "the hanging import is not named"
-    assert "SyntaxError" in text, "the syntax error is not named"
-    assert any("make_switch_goal" in k and "timed out" in v for k, v in outputs.items()), outputs
-    assert any("gumbel_softmax" in k and "died with exit code 3" in v for k, v in outputs.items()), outputs
-    assert any("discrete_head" in k and "NotImplementedError" in v for k, v in outputs.items()), \
-        "the tests after the crash were not run"
+    expected = {"ex01": ["importing", "timed out"], "ex02": ["SyntaxError"], "ex03": ["not in the graded folder"],
+                "gumbel_softmax": ["died with exit code 3"], "discrete_head": ["NotImplementedError"],
+                "actor_loss": ["timed out"]}
+    for part, words in expected.items():
+        mine = {k: v for k, v in outputs.items() if part in k}
+        assert mine, f"no test of {part} was graded: {sorted(outputs)}"
+        for name, output in mine.items():
+            assert all(w in output for w in words), f"{name}: expected {words}, got {output[:300]}"
