@@ -166,14 +166,20 @@ def test_attacks_and_borrowed_answers_lose_only_their_own(bundle, tmp_path):
     assert report["output"].splitlines()[1].startswith("1. infonce_loss"), report["output"][:500]
 
 
+def hanging_folder(tmp_path, exercises):
+    """A graded folder in which every function of exercises ({name: functions}) never returns."""
+    folder = tmp_path / "hangs"
+    folder.mkdir()
+    for exercise, functions in exercises.items():
+        (folder / f"{exercise}.py").write_text("\n\n".join(HANG.format(name=f) for f in functions))
+    return folder
+
+
 def test_every_function_hanging_costs_one_timeout_per_function(tmp_path):
     """The 4 functions of ex01 and ex02 never return, 2 s each: one timeout per function, not
     per test. (The deadline test below hangs all 11.)"""
     hanging = {e: gradelib.EXERCISES[e] for e in ("ex01_infonce", "ex02_relabeling")}
-    folder = tmp_path / "hangs"
-    folder.mkdir()
-    for exercise, functions in hanging.items():
-        (folder / f"{exercise}.py").write_text("\n\n".join(HANG.format(name=f) for f in functions))
+    folder = hanging_folder(tmp_path, hanging)
     report_path, log = tmp_path / "results.json", tmp_path / "grading.log"
     start = time.monotonic()
     run = subprocess.run([sys.executable, "-m", "pytest",
@@ -196,10 +202,7 @@ def test_every_function_hanging_costs_one_timeout_per_function(tmp_path):
 
 
 def test_the_global_deadline_ends_grading(tmp_path):
-    folder = tmp_path / "hangs"
-    folder.mkdir()
-    for exercise, functions in gradelib.EXERCISES.items():
-        (folder / f"{exercise}.py").write_text("\n\n".join(HANG.format(name=f) for f in functions))
+    folder = hanging_folder(tmp_path, gradelib.EXERCISES)
     report_path = tmp_path / "results.json"
     start = time.monotonic()
     subprocess.run([sys.executable, "-m", "pytest", str(ROOT / "tests" / "grading"), "-q", "-p", "no:cacheprovider",

@@ -44,8 +44,8 @@ def graded(request, tmp_path_factory):
     Returns (exercise, mutants, {impl name: [result, ...]})."""
     exercise, tmp_path = request.param, tmp_path_factory.mktemp(request.param)
     mutants = [m for m in MUTANTS if m.exercise == exercise]
-    impls = [{"name": a, "dir": str(FIXTURES / a), "functions": None} for a in ["exercises", *ALTERNATIVES]]
-    impls[0]["dir"] = str(gradelib.ROOT / "exercises")
+    impls = [{"name": "exercises", "dir": str(gradelib.ROOT / "exercises"), "functions": None}]
+    impls += [{"name": a, "dir": str(FIXTURES / a), "functions": None} for a in ALTERNATIVES]
     for i, m in enumerate(mutants):
         impls.append({"name": f"mutant{i}", "dir": str(write_mutant(m, tmp_path / f"mutant{i}")),
                       "functions": [m.function]})
