@@ -6,7 +6,7 @@
     python -m minicrl compare --env grid:switches --algos icrl ippo --seeds 3 --seconds 120
 
 ippo and mappo are the paper's baselines (minicrl.ppo), trained on the sparse goal reward.
-ICRL trains with the env family's settings (icrl.PRESETS); a demo trains DEMO_EPOCHS epochs
+Every run takes its settings from minicrl.presets; a demo trains DEMO_EPOCHS epochs
 and writes curve.png and episode.gif, the first evaluation episode of the fixed DEMO_KEY.
 """
 from __future__ import annotations
@@ -20,38 +20,16 @@ import pathlib
 import jax
 import numpy as np
 
-from minicrl import icrl, ppo
+from minicrl import icrl, ppo, presets
+from minicrl.presets import family
 from minicrl.envs import make_env
 
 DEMO_ENV = "grid:switches"  # two agents learn to hold both switches at once, in about a minute
-# A demo's budget in epochs, per env family (None: Config's 300), so that its result does not
-# depend on the machine. Chosen on 2 cores: tag:3's 600 epochs took 100 s on seed 0 and made
-# 7.55 tags per episode; 1000 took 164-189 s on seeds 10-12, and 900 took 185 s on seed 10:
-# this machine's speed varies by ~15% from run to run, so 800 keeps inside the 3 minutes a
-# lecture allows. smax:3m's 400 took 226 s on seed 0 and won 0.65. The README's figures come
-# from seeds 10, 11 and 12.
+# A demo's budget in epochs per env family (None: Config's 300), so that its result does not
+# depend on the machine; sized to a lecture's few minutes: benchmarks/results/settings_history.txt.
 DEMO_EPOCHS = {"grid": None, "tag": 800, "smax": 400}
 DEMO_KEY = 1            # the evaluation episode a demo animates: the first of this key, never a chosen one
 ALGOS = ("icrl", *ppo.ALGOS)
-
-
-def family(env_name):
-    """'smax:3m' -> 'smax'; JaxMARL's SMAX ('jaxmarl:3m') is of SMAX-lite's family."""
-    name = env_name.split(":")[0]
-    return "smax" if name == "jaxmarl" else name
-
-
-def make_config(algo, env_name, seed=0, **changes):
-    """ICRL's Config with its family's PRESETS, or PPO's with the sweep's settings for this
-    env (ppo.TUNED); checked."""
-    if algo == "icrl":
-        preset = icrl.PRESETS.get(family(env_name), {})
-        config = dataclasses.replace(icrl.Config(env=env_name, seed=seed, **preset), **changes)
-        icrl.check_config(config)
-    else:
-        config = ppo.tuned_config(env_name, algo, seed=seed, **changes)
-        ppo.check_config(config)
-    return config
 
 
 def without_nan(values):
@@ -187,7 +165,7 @@ def main(argv=None):
         env = make_env(args.env)
         if args.command == "eval":
             params = icrl.load(args.params)
-            key, config = jax.random.PRNGKey(args.seed), make_config(args.algo, args.env)
+            key, config = jax.random.PRNGKey(args.seed), presets.config(args.algo, args.env)
             evaluate = icrl.evaluate if args.algo == "icrl" else ppo.evaluate
             rate = evaluate(params, env, key, config)
         elif args.command == "compare":
@@ -195,7 +173,7 @@ def main(argv=None):
                 raise ValueError(f"--seeds must be a positive integer, got {args.seeds}")
             budget = dict(num_epochs=args.epochs, max_seconds=None) if args.epochs else \
                 dict(num_epochs=1_000_000, max_seconds=args.seconds)
-            configs = {a: make_config(a, args.env, verbose=False, **budget) for a in args.algos}
+            configs = {a: presets.config(a, args.env, verbose=False, **budget) for a in args.algos}
             if not env.is_jax:
                 raise ValueError(f"compare trains seeds vmapped and needs a JAX env; {args.env} steps "
                                  f"on the host: use train --seed for each seed")
@@ -206,7 +184,7 @@ def main(argv=None):
                 DEMO_EPOCHS.get(family(args.env)) if args.command == "demo" else None)
             changes = {} if epochs is None else {"num_epochs": epochs}
             algo = getattr(args, "algo", "icrl")
-            config = make_config(algo, args.env, args.seed, **changes)
+            config = presets.config(algo, args.env, seed=args.seed, **changes)
             if args.goal is not None and (family(args.env) != "tag" or algo != "icrl"):
                 raise ValueError(f"--goal chooses the goal map ICRL learns on Tag; {args.env} with "
                                  f"{algo} has no choice of goal map")

@@ -9,11 +9,13 @@ algorithm box:
     2. critic      phi, psi, energy, critic_f    f(o, a, g) = -||phi(o, a) - psi(g)||_2
     3. InfoNCE     infonce_loss                 symmetric InfoNCE + logsumexp penalty
     4. relabeling  sample_future_indices        future goals Delta ~ Geom(1 - gamma) ahead
-    5. actor       gumbel_softmax, discrete_head, tanh_gaussian_head
+    5. actor       gumbel_softmax, discrete_head, tanh_gaussian_head, act, make_policy
     6. losses      critic_loss, actor_loss, alpha_loss, update_step (Pieces: what to swap)
     7. buffer      init_buffer, add_to_buffer, sample_batch
-    8. the loop    update_epoch, rollout, collect, evaluate, policy, make_train -> train(key), train_seeds
-    9. saving      save, load
+    8. the loop    record, collect, update_epoch, epoch, make_train -> train(key), train_seeds
+
+The machinery around the loop (seeds, host envs, the time budget, the progress line, the
+metrics, saving) is minicrl/runner.py; the settings of each env are minicrl/presets.py.
 
 Shapes: B = batch, d = representation size, T = time, C = columns (env x agent),
 E = environments, N = agents per environment.
@@ -23,8 +25,6 @@ from __future__ import annotations
 import dataclasses
 from functools import partial
 import math
-import string
-import time
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -32,21 +32,19 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from minicrl import runner
 from minicrl.envs import BatchedEnv, batched, make_env  # noqa: F401  the env contract, re-exported
+from minicrl.runner import load, save  # noqa: F401  re-exported: icrl.save(path, params)
 
 
 @dataclasses.dataclass(frozen=True)
-class Config:
-    """Everything a run needs; the defaults learn a grid task in about a minute on a CPU."""
-    env: str = "grid:switches"      # environment name, see minicrl.make_env
-    seed: int = 0
-    num_envs: int = 64              # environments collecting in parallel
-    unroll_length: int = 16         # env steps per environment per epoch
-    num_epochs: int = 300           # one epoch = collect, then `updates_per_epoch` gradient steps
-    updates_per_epoch: int = 16
+class Config(runner.RunConfig):
+    """ICRL's settings, after the run's (runner.RunConfig: env, seed, num_envs, unroll_length,
+    num_epochs, hidden, obs_columns, eval_envs, eval_every, max_seconds, verbose). The defaults
+    learn a grid task in about a minute on a CPU."""
+    updates_per_epoch: int = 16     # gradient steps per epoch, after each collection
     batch_size: int = 256           # positive pairs per InfoNCE batch (the paper: 256)
     gamma: float = 0.9              # discount of the occupancy the critic learns (paper: 0.99)
-    hidden: tuple = (128, 128)      # MLP widths (paper's code: 4 x 1024; ours fits a CPU)
     repr_dim: int = 64              # size d of phi and psi (paper: 64)
     lr: float = 1e-3                # actor, critic and alpha learning rate (paper: 3e-4)
     loss_kind: str = "symmetric"    # "symmetric" (paper), "forward" (paper's code), "backward"
@@ -57,25 +55,14 @@ class Config:
     critic_action: str = "relaxed"  # what the critic sees: "relaxed", "softmax" or "onehot"
     tau: float = 1.0                # Gumbel-softmax temperature
     sample_rows: str = "all"        # "choice": only rows whose agent had > 1 valid action (SMAX)
-    obs_columns: tuple | None = None  # the observation columns actor and critic see (None: all);
-                                      # m_g always reads the whole observation
-    eval_envs: int = 64             # environments of one deterministic evaluation
-    eval_every: int = 5             # epochs between evaluations
-    max_seconds: float | None = None  # stop after this much wall time (lectures, benchmarks)
-    verbose: bool = True            # print one line per evaluation
-
-    def __post_init__(self):  # a list of widths is fine too; jit needs a hashable config
-        object.__setattr__(self, "hidden", tuple(self.hidden))
-        if self.obs_columns is not None:
-            object.__setattr__(self, "obs_columns", tuple(int(c) for c in self.obs_columns))
 
 
 def check_config(config: Config) -> None:
     """Turn the usual mistakes into one sentence each, before any JAX trace."""
+    runner.check_run_config(config)
     if not 0.0 < config.gamma < 1.0:
         raise ValueError(f"gamma must lie in (0, 1), got {config.gamma}")
-    for name in ("num_envs", "unroll_length", "num_epochs", "updates_per_epoch", "batch_size",
-                 "eval_envs", "eval_every", "min_replay", "max_replay", "repr_dim"):
+    for name in ("updates_per_epoch", "batch_size", "min_replay", "max_replay", "repr_dim"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
     for name in ("lr", "tau"):
@@ -91,40 +78,6 @@ def check_config(config: Config) -> None:
         raise ValueError(f"sample_rows must be 'all' or 'choice', got {config.sample_rows!r}")
     if config.critic_action not in CRITIC_ACTIONS:
         raise ValueError(f"critic_action must be one of {CRITIC_ACTIONS}, got {config.critic_action!r}")
-
-
-# Settings per env family, for the demos (python -m minicrl demo --env ...), the benchmarks and
-# the notebooks: icrl.Config(env="smax:3m", **PRESETS["smax"]). The grids use Config's defaults.
-# tag: benchmarks/tag.py's, whose runs are in benchmarks/results/tag.json; min_replay is one
-# episode (50 steps), so that every column holds a whole episode before training starts.
-# smax: chosen for SMAX-lite 3m on 2 CPU cores. Replay ratio ~2 (40 x 256 samples per
-# 64 x 25 x 3 agent steps). sample_rows="choice" keeps dead allies (who can only stop) out of
-# the batch: with them, alpha steered the *mean* entropy to its target while living allies
-# stayed near uniform, and the best evaluation in 10 loaded minutes was 0.39 (0.74 without).
-# lr 1e-3 (not the paper's 3e-4) lets alpha fall within minutes: first wins after ~140k env
-# steps, last three evaluations 0.70, 0.79, 0.68 in the same budget. target_entropy 0.5 nats
-# (the default is 0.5 ln 8 = 1.04): with it the stochastic training win rate no longer lags
-# the deterministic one by ~0.3, and one seed on one core ended at 0.85 (best 0.90) after 14
-# min, against 0.76-0.77 before (a first prototype's lesson named this knob). Tuning seeds: 0
-# and 1, on which every choice above was made (target_entropy on both), so the figures a
-# target is judged on use seeds 10, 11 and 12 (benchmarks/smax.py --seeds). Tried since on
-# seeds 0 and 1, 15 min each, and kept out: target_entropy 0.25, 80 updates per epoch, lr 5e-4,
-# hidden (512, 512) (benchmarks/results/smax_tuning_3m.txt: none beat these settings' 0.786
-# and 0.807).
-PRESETS = {
-    "grid": {},
-    "tag": dict(num_envs=64, unroll_length=16, updates_per_epoch=16, min_replay=50, eval_every=20),
-    "smax": dict(num_envs=64, unroll_length=25, updates_per_epoch=40, batch_size=256, gamma=0.99,
-                 hidden=(256, 256), lr=1e-3, min_replay=50, max_replay=500, sample_rows="choice",
-                 target_entropy=0.5, eval_envs=256, eval_every=10),
-    # paper: the paper's scale (Appendix B and its code, SPEC "What the paper's code does"), for a
-    # GPU: 50M env steps = 3151 epochs of 256 x 62. Its code takes one pass over the new rows,
-    # ~100 x agents gradient steps per epoch; 300 is smax:3m's (pass updates_per_epoch=100 * N).
-    # benchmarks/paper_preset.py measures its FLOPs and memory; the README's table is tested on it.
-    "paper": dict(hidden=(1024, 1024, 1024, 1024), repr_dim=64, num_envs=256, unroll_length=62,
-                  batch_size=256, gamma=0.99, lr=3e-4, max_replay=5000, min_replay=1000,
-                  updates_per_epoch=300, num_epochs=3151, eval_envs=64),
-}
 
 
 # ----------------------------------------------------------------------------------------
@@ -361,10 +314,27 @@ def default_head(action_spec):
     return discrete_head if action_spec.kind == "discrete" else tanh_gaussian_head
 
 
-def act(params, key, obs, goal, mask, config: Config, head, deterministic=False):
+def act(params, key, obs, goal, mask, config: Config, head):
     """pi(a | o, g) for a batch of agents. obs: (B, obs_dim), goal: (B, goal_dim) -> ActorOut."""
     out = mlp(params["actor"], jnp.concatenate([obs, goal], axis=-1))
-    return head(key, out, mask, config, deterministic)
+    return head(key, out, mask, config)
+
+
+def act_on_goal(params, key, obs, mask, g_star, config: Config, head):
+    """Every agent of every env acts on the commanded goal g*, seeing the observation's
+    config.obs_columns. obs: (E, N, obs_dim), mask: (E, N, n) -> ActorOut with leaves (E, N, ...)."""
+    obs = runner.network_view(obs, config.obs_columns)
+    E, N, obs_dim = obs.shape
+    goal = jnp.broadcast_to(g_star, (E * N, g_star.shape[-1]))
+    out = act(params, key, obs.reshape(E * N, obs_dim), goal, mask.reshape(E * N, -1), config, head)
+    return jax.tree.map(lambda x: x.reshape(E, N, *x.shape[1:]), out)
+
+
+def make_policy(g_star, config: Config, head, deterministic=False):
+    """The policy that acts, built once: (params, key, obs, mask) -> ActorOut, every agent on g*.
+    deterministic: the greedy action (argmax, or the Gaussian's mean), for evaluation."""
+    head = partial(head, deterministic=deterministic)
+    return jax.jit(partial(act_on_goal, g_star=jnp.asarray(g_star, jnp.float32), config=config, head=head))
 
 
 # ----------------------------------------------------------------------------------------
@@ -380,11 +350,10 @@ class Batch(NamedTuple):
 
 
 class Pieces(NamedTuple):
-    """The parts an exercise replaces; make_train wires them into the loop."""
+    """What learning swaps (an exercise, an ablation); make_train wires them into the loop."""
     loss_fn: Callable        # infonce_loss(logits, kind, logsumexp_penalty) -> scalar
     relabel: Callable        # sample_future_indices(key, episode_id, gamma) -> (T, C)
     m_g: Callable            # goal map: joint obs (N, obs_dim) -> (goal_dim,) or (N, goal_dim)
-    g_star: jax.Array        # (goal_dim,) the commanded goal, used only when acting
     head: Callable           # action head: (key, actor output, mask, config, deterministic)
     target_entropy: float    # what alpha steers the policy's entropy towards
     sample_batch: Callable   # sample_batch(key, buffer, future, batch_size) -> Batch
@@ -465,7 +434,7 @@ def add_to_buffer(buffer: Buffer, chunk: Transition):
     """Append a rollout chunk with leaves (U, C, ...), dropping the U oldest rows (FIFO).
 
     Keeping rows in time order lets relabeling walk forward in time without wrap-around.
-    The rows move up one at a time, in place: make_loop donates the buffer to collect, so no
+    The rows move up one at a time, in place: the runner donates the buffer to each chunk, so no
     second buffer-sized array is made (a concatenate needs one: 1.3 GB at the paper's scale).
     """
     U, max_size = chunk.episode_id.shape[0], buffer.data.episode_id.shape[0]
@@ -502,9 +471,86 @@ def sample_batch(key, buffer: Buffer, future, batch_size, rows="all"):
 SAMPLERS = {"all": sample_batch, "choice": partial(sample_batch, rows="choice")}  # Config.sample_rows
 
 
+
 # ----------------------------------------------------------------------------------------
-# 8. The loop: collect with the commanded goal, store, relabel, update, evaluate
+# 8. The loop (Algorithm 1): act on g*, store, relabel, update; evaluate every eval_every
 # ----------------------------------------------------------------------------------------
+def record(obs, critic_action, mask, episode_id, m_g, columns=None):
+    """One env step of N agents as N buffer rows: each agent's own observation (the `columns`
+    the networks see), soft action and mask, and in every row the team's one achieved goal
+    m_g(o^{1:N}), read from the whole observation (a per-agent goal map, returning (N,
+    goal_dim), keeps each agent's own). obs: (E, N, obs_dim), critic_action: (E, N, action_dim),
+    mask: (E, N, n), episode_id: (E,) -> Transition with leaves (E, N, ...)."""
+    E, N = obs.shape[:2]
+    achieved = jax.vmap(m_g)(obs)                                      # (E, [N,] goal_dim)
+    achieved = achieved if achieved.ndim == 3 else achieved[:, None]   # a collective goal...
+    achieved = jnp.broadcast_to(achieved, (E, N, achieved.shape[-1]))  # ...is every agent's
+    ids = jnp.broadcast_to(episode_id[:, None], (E, N))
+    return Transition(runner.network_view(obs, columns), critic_action, mask, achieved, ids)
+
+
+def make_pieces(env, config: Config, **overrides) -> Pieces:
+    """ICRL's own pieces for `env`, any of them replaced (overrides: Pieces' fields; None keeps
+    the default)."""
+    unknown = set(overrides) - set(Pieces._fields)
+    if unknown:
+        raise TypeError(f"unknown pieces {sorted(unknown)}; the pieces are {Pieces._fields}")
+    spec, target = env.action_spec, config.target_entropy
+    if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
+        target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
+    defaults = Pieces(infonce_loss, sample_future_indices, env.m_g, default_head(spec), float(target),
+                      SAMPLERS[config.sample_rows], actor_loss)
+    return defaults._replace(**{k: v for k, v in overrides.items() if v is not None})
+
+
+class Setup(NamedTuple):
+    """What one run wires together, built once (make_setup)."""
+    config: Config
+    env: Any
+    envs: BatchedEnv     # config.num_envs copies of env, batched
+    pieces: Pieces
+    g_star: jax.Array    # (goal_dim,) the commanded goal
+    policy: Callable     # (params, key, obs, mask) -> ActorOut: the stochastic actor on g*
+    record: Callable     # record, with m_g and the columns bound: (obs, critic_action, mask, episode_id)
+    update: Callable     # update_epoch, with the config and the pieces bound: (state, buffer, key)
+
+
+def make_setup(config: Config, env=None, g_star=None, **overrides) -> Setup:
+    """Check the config, make the env (make_env(config.env) unless given) and the pieces
+    (overrides: Pieces' fields), and compile acting, recording and updating once."""
+    check_config(config)
+    env = make_env(config.env) if env is None else env
+    runner.network_obs_dim(env, config)                             # checks obs_columns
+    pieces = make_pieces(env, config, **overrides)
+    g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
+    goal = pieces.m_g(jnp.asarray(batched(env, 1).reset(jax.random.PRNGKey(0))[0][0]))
+    if g_star.ndim != 1 or jnp.shape(goal)[-1] != g_star.shape[0]:
+        raise ValueError(f"g_star has shape {g_star.shape} but the goal map m_g returns goals of "
+                         f"shape {jnp.shape(goal)}: the commanded goal must be a vector of the goal size")
+    return Setup(config, env, batched(env, config.num_envs), pieces, g_star,
+                 make_policy(g_star, config, pieces.head),
+                 jax.jit(partial(record, m_g=pieces.m_g, columns=config.obs_columns)),
+                 jax.jit(partial(update_epoch, config=config, pieces=pieces)))
+
+
+def env_step(setup: Setup, params, carry: runner.EnvCarry, key):
+    """Every agent of every env acts on g*; one env step, and its rows for the buffer."""
+    after, out, mask, done, info = runner.step_envs(setup.envs, setup.policy, params, carry, key)
+    rows = setup.record(carry.obs, out.critic_action, mask, carry.episode_id)
+    return after, (rows, done, jnp.asarray(info["success"]))
+
+
+def collect(setup: Setup, params, envs: runner.EnvCarry, buffer: Buffer, key):
+    """One epoch of data: unroll_length steps of every env, stored as (U, E x N) columns.
+    train_success is nan in an epoch where no episode ended."""
+    step = partial(env_step, setup, params)
+    envs, (tr, done, success) = runner.rollout(setup.envs, step, envs, key, setup.config.unroll_length)
+    U, E, N = tr.episode_id.shape
+    buffer = add_to_buffer(buffer, jax.tree.map(lambda x: x.reshape(U, E * N, *x.shape[3:]), tr))
+    episodes = done.sum()
+    return envs, buffer, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
+
+
 def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces: Pieces):
     """Relabel the whole buffer once, then `updates_per_epoch` steps on fresh minibatches."""
     k_future, k_steps = jax.random.split(key)
@@ -520,180 +566,44 @@ def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces:
     return state, jax.tree.map(jnp.mean, info)
 
 
-class Runner(NamedTuple):
-    env_state: Any
-    obs: jax.Array         # (E, N, obs_dim)
-    episode_id: jax.Array  # (E,) int32
+class Carry(NamedTuple):
+    """What one seed carries from epoch to epoch."""
+    state: TrainState
+    envs: runner.EnvCarry
+    buffer: Buffer
+    key: jax.Array        # the chain of epoch keys
+    eval_key: jax.Array   # the evaluation key of the latest epoch
 
 
-# The two halves of a step around the environment are jitted on their own, so that a host
-# env's Python loop runs compiled code on both sides of its env.step (inside lax.scan, for
-# JAX envs, they are simply inlined).
-def network_view(obs, columns):
-    """The columns of an observation (..., obs_dim) that the networks see; None: all of them."""
-    return obs if columns is None else obs[..., np.asarray(columns)]
-
-
-def network_obs_dim(env, config):
-    """The width of the observation the networks see (config.obs_columns, or all of env.obs_dim)."""
-    columns = config.obs_columns
-    if columns is None:
-        return env.obs_dim
-    if not columns or min(columns) < 0 or max(columns) >= env.obs_dim:
-        raise ValueError(f"obs_columns must be a non-empty tuple of column indices in 0..{env.obs_dim - 1} "
-                         f"(the observation's width is {env.obs_dim}), got {columns}")
-    return len(columns)
-
-
-@partial(jax.jit, static_argnames=("config", "head", "deterministic", "columns"))
-def act_on_goal(params, key, obs, mask, g_star, config, head, deterministic, columns=None):
-    """Every agent of every env acts on the commanded goal, seeing the observation's `columns`
-    (None: all). obs: (E, N, obs_dim) -> ActorOut (E, N, ...)."""
-    obs = network_view(obs, columns)
-    E, N, obs_dim = obs.shape
-    goal = jnp.broadcast_to(g_star, (E * N, g_star.shape[-1]))
-    out = act(params, key, obs.reshape(E * N, obs_dim), goal, mask.reshape(E * N, -1),
-              config, head, deterministic)
-    return jax.tree.map(lambda x: x.reshape(E, N, *x.shape[1:]), out)
-
-
-@partial(jax.jit, static_argnames=("m_g", "columns"))
-def record(obs, critic_action, mask, episode_id, done, m_g, columns=None):
-    """This step's Transition (leaves (E, N, ...)) and the episode ids after it. The goal map
-    reads the whole observation; the buffer keeps the `columns` the networks see."""
-    E, N = obs.shape[:2]
-    achieved = jax.vmap(m_g)(obs)                                      # (E, [N,] goal_dim)
-    achieved = achieved if achieved.ndim == 3 else achieved[:, None]   # a collective goal...
-    achieved = jnp.broadcast_to(achieved, (E, N, achieved.shape[-1]))  # ...is every agent's
-    ids = jnp.broadcast_to(episode_id[:, None], (E, N))
-    return (Transition(network_view(obs, columns), critic_action, mask, achieved, ids),
-            episode_id + done.astype(jnp.int32))
-
-
-def rollout_step(envs: BatchedEnv, params, config, pieces: Pieces, deterministic, runner, key):
-    """All agents of all environments act on the commanded goal g*; one env step."""
-    k_act, k_env = jax.random.split(key)
-    mask = jnp.asarray(envs.action_mask(runner.env_state))             # (E, N, n)
-    out = act_on_goal(params, k_act, runner.obs, mask, pieces.g_star, config, pieces.head, deterministic,
-                      config.obs_columns)
-    obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
-    done = jnp.asarray(done)
-    transition, episode_id = record(runner.obs, out.critic_action, mask, runner.episode_id, done, pieces.m_g,
-                                    config.obs_columns)
-    return Runner(env_state, jnp.asarray(obs), episode_id), (transition, done, jnp.asarray(info["success"]))
-
-
-def scan_or_loop(step, carry, keys, is_jax):
-    """lax.scan(step, carry, keys) for JAX envs; the same loop in Python for host envs,
-    whose env.step cannot be traced. Outputs are stacked along a leading time axis."""
-    if is_jax:
-        return jax.lax.scan(step, carry, keys)
-    outs = []
-    for k in keys:
-        carry, out = step(carry, k)
-        outs.append(out)
-    return carry, jax.tree.map(lambda *xs: jnp.stack(xs), *outs)
-
-
-def rollout(envs, params, config, pieces, deterministic, runner, key, length):
-    """`length` steps: inside lax.scan for JAX envs, a Python loop for host envs."""
-    step = lambda r, k: rollout_step(envs, params, config, pieces, deterministic, r, k)
-    return scan_or_loop(step, runner, jax.random.split(key, length), envs.is_jax)
-
-
-def collect(envs, config, pieces, params, runner, buffer, key):
-    """One epoch of data: unroll_length steps of every env, stored as (U, E x N) columns.
-    train_success is nan in an epoch where no episode ended."""
-    runner, (tr, done, success) = rollout(envs, params, config, pieces, False, runner, key,
-                                          config.unroll_length)
-    U, E, N = tr.episode_id.shape
-    buffer = add_to_buffer(buffer, jax.tree.map(lambda x: x.reshape(U, E * N, *x.shape[3:]), tr))
-    episodes = done.sum()
-    return runner, buffer, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
-
-
-def rollout_from_reset(envs, config, pieces, deterministic, params, key, length):
-    """Reset every env, then `length` steps: (transitions, done, success), leaves (L, E, ...)."""
-    k_reset, k_run = jax.random.split(key)
-    obs, state = envs.reset(k_reset)
-    runner = Runner(state, jnp.asarray(obs), jnp.zeros(obs.shape[0], jnp.int32))
-    return rollout(envs, params, config, pieces, deterministic, runner, k_run, length)[1]
-
-
-def evaluate_envs(envs, config, pieces, episode_limit, params, key):
-    """Success rate of the deterministic actor commanded g*, over the first episode of each env."""
-    _, done, success = rollout_from_reset(envs, config, pieces, True, params, key, episode_limit)
-    first_episode = (jnp.cumsum(done, axis=0) - done) == 0          # (L, E) up to the first done
-    return jnp.mean(jnp.any(success & done & first_episode, axis=0))
-
-
-def make_pieces(env, config: Config, loss_fn=infonce_loss, relabel=sample_future_indices,
-                m_g=None, g_star=None, head=None, sample_batch=None, actor_loss=actor_loss):
-    """The env's own goal map, commanded goal and action head, unless replaced; checked."""
-    g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
-    m_g = m_g or env.m_g
-    obs = batched(env, 1).reset(jax.random.PRNGKey(0))[0][0]     # (N, obs_dim) of one env
-    goal = jnp.asarray(m_g(jnp.asarray(obs)))
-    if g_star.ndim != 1 or goal.shape[-1] != g_star.shape[0]:
-        raise ValueError(f"g_star has shape {g_star.shape} but the goal map m_g returns goals of "
-                         f"shape {goal.shape}: the commanded goal must be a vector of the goal size")
-    spec = env.action_spec
-    target = config.target_entropy
-    if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
-        target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
-    return Pieces(loss_fn, relabel, m_g, g_star, head or default_head(spec), float(target),
-                  sample_batch or SAMPLERS[config.sample_rows], actor_loss)
-
-
-_EVALUATORS = {}  # compiled evaluations, one per (env, config, pieces, num_envs, over_seeds)
-
-
-def make_evaluate(env, config: Config, pieces: Pieces, num_envs, over_seeds=False):
-    """(params, key) -> deterministic success rate over `num_envs` envs (vmapped over a
-    leading seed axis if over_seeds). Compiled once and cached, so that evaluating in a
-    notebook loop does not recompile."""
-    g_star = tuple(np.asarray(pieces.g_star).tolist())          # arrays are not hashable
-    cache_key = (env, config, pieces._replace(g_star=g_star), num_envs, over_seeds)
-    if cache_key not in _EVALUATORS:
-        run = partial(evaluate_envs, batched(env, num_envs), config, pieces, env.episode_limit)
-        run = jax.vmap(run) if over_seeds else run
-        _EVALUATORS[cache_key] = jax.jit(run) if env.is_jax else run
-    return _EVALUATORS[cache_key]
-
-
-def policy(params, env, config: Config, pieces: Pieces | None = None):
-    """The deterministic actor commanded g*, as (key, obs (E, N, obs_dim)) -> numpy actions,
-    for a host env stepped from Python (Tag has no action mask), e.g. tag.evaluate_policy(env,
-    icrl.policy(params, env, config), key). pieces: ICRL's unless given (PPO: ppo.acting_pieces)."""
-    pieces = pieces or make_pieces(env, config)
-
-    def act(key, obs):
-        mask = jnp.zeros((*np.shape(obs)[:2], 0), bool)
-        return np.asarray(act_on_goal(params, key, jnp.asarray(obs), mask, pieces.g_star, config,
-                                      pieces.head, True, config.obs_columns).action)
-    return act
-
-
-def evaluate(params, env, key, config: Config = Config(), pieces: Pieces | None = None, num_envs=None):
-    """Deterministic success rate on the commanded goal, e.g. evaluate(params, env, key)."""
-    pieces = pieces or make_pieces(env, config)
-    return float(make_evaluate(env, config, pieces, num_envs or config.eval_envs)(params, key))
-
-
-def init_run(env, envs, config: Config, pieces: Pieces, key):
+def init_run(setup: Setup, key):
     """Fresh parameters, optimiser state, environments and an empty buffer for one seed."""
-    k_init, k_reset = jax.random.split(key)
-    obs, env_state = envs.reset(k_reset)
-    runner = Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
-    obs_dim = network_obs_dim(env, config)
-    params = init_params(k_init, obs_dim, env.action_spec, pieces.g_star.shape[0], config)
+    config, env = setup.config, setup.env
+    k_init, key = jax.random.split(key)
+    k_params, k_reset = jax.random.split(k_init)
+    envs = runner.reset(setup.envs, k_reset)
+    obs_dim, goal_dim = runner.network_obs_dim(env, config), setup.g_star.shape[0]
+    params = init_params(k_params, obs_dim, env.action_spec, goal_dim, config)
     columns = config.num_envs * env.num_agents
-    mask_size = jnp.asarray(envs.action_mask(env_state)).shape[-1]
+    mask_size = jnp.asarray(setup.envs.action_mask(envs.env_state)).shape[-1]
     buffer = init_buffer(config.max_replay, Transition(
         jnp.zeros((columns, obs_dim)), jnp.zeros((columns, env.action_spec.size)),
-        jnp.zeros((columns, mask_size), bool), jnp.zeros((columns, pieces.g_star.shape[0])),
-        jnp.zeros(columns, jnp.int32)))
-    return TrainState(params, OPTIMIZER(config.lr).init(params)), runner, buffer
+        jnp.zeros((columns, mask_size), bool), jnp.zeros((columns, goal_dim)), jnp.zeros(columns, jnp.int32)))
+    return Carry(TrainState(params, OPTIMIZER(config.lr).init(params)), envs, buffer, key, key)
+
+
+def epoch(setup: Setup, carry: Carry, update=True):
+    """One epoch of Algorithm 1: act on g* and store; then relabel and update, unless the
+    buffer is still warming up (update=False)."""
+    key, k_collect, k_update, k_eval = jax.random.split(carry.key, 4)
+    envs, buffer, row = collect(setup, carry.state.params, carry.envs, carry.buffer, k_collect)
+    state = carry.state
+    if update:
+        state, info = setup.update(state, buffer, k_update)
+        row = {**row, **info}
+    return Carry(state, envs, buffer, key, k_eval), row
+
+
+PROGRESS = "critic {critic_loss:.2f} acc {critic_accuracy:.2f} | entropy {entropy:.2f} α {alpha:.3f}"
 
 
 def make_train(config: Config, env=None, **overrides):
@@ -702,149 +612,48 @@ def make_train(config: Config, env=None, **overrides):
     overrides: loss_fn, relabel, m_g, g_star, head, sample_batch, actor_loss (see Pieces); the
     rest comes from `env`, which defaults to make_env(config.env). metrics: per-epoch lists.
     """
-    return make_loop(config, env, overrides, over_seeds=False)
+    setup = make_setup(config, env, **overrides)
+    greedy = make_policy(setup.g_star, config, setup.pieces.head, deterministic=True)
+    learner = runner.Learner(init=partial(init_run, setup), warm_up=partial(epoch, setup, update=False),
+                             epoch=partial(epoch, setup), evaluate=runner.evaluate_on(setup.env, config.eval_envs, greedy),
+                             warm_up_epochs=math.ceil(config.min_replay / config.unroll_length) - 1,
+                             progress=PROGRESS, is_jax=setup.env.is_jax)
+    return partial(train, runner.Run(learner), config)
+
+
+def train(run: runner.Run, config, key):
+    """Algorithm 1, for one seed (key (2,)) or for a seed axis (keys (S, 2)) -> (params, metrics)."""
+    log = runner.Log(config, run.learner)
+    carry = run.init(key)                                  # θ = (φ, ψ, π, α), the envs, an empty buffer
+    for chunk in log.chunks():                             # the epochs up to the next evaluation:
+        carry, rows = run.epochs(carry, chunk)             #   act on g*, store, relabel, update
+        due = log.evaluation_due(chunk)                    # every eval_every epochs, and the last
+        log.add(chunk, rows, run.evaluate(carry) if due else None)   # the greedy actor on g*
+    return carry.state.params, log.metrics()
 
 
 def train_seeds(config: Config, keys, env=None, **overrides):
-    """Train one seed per key at once: each epoch's pieces are vmapped over a seed axis.
+    """Train one seed per key at once: the loop's pieces are vmapped over a seed axis.
 
     keys: (S, 2), e.g. jax.random.split(key, S). JAX envs only (a host env such as Tag steps
-    in Python, one seed at a time, and cannot be spread over devices). Seed k computes what
-    make_train(config, env, ...)(keys[k]) computes. With several local devices the seeds are
-    spread over them (place_seeds). Returns params whose leaves have a leading seed axis, and
-    metrics {name: (S, epochs) array}.
+    in Python, one seed at a time). Seed k computes what make_train(config, env, ...)(keys[k])
+    computes. With several local devices the seeds are spread over them (runner.place_seeds).
+    Returns params whose leaves have a leading seed axis, and metrics {name: (S, epochs) array}.
     """
-    return make_loop(config, env, overrides, over_seeds=True)(place_seeds(keys))
+    return make_train(config, env, **overrides)(runner.place_seeds(keys))
 
 
-def place_seeds(keys):
-    """Check keys (S, 2) and spread their seed axis over the local devices: a one-axis mesh
-    ("seed") with the keys sharded along it. jit follows the keys, so every seed's parameters,
-    buffer and envs live on its device; the constants are replicated. With one device the keys
-    stay as they are; a seed count the devices do not divide falls back to one device, and says so."""
-    keys = jnp.asarray(keys)
-    if keys.ndim != 2:
-        raise ValueError(f"keys must be (S, 2), one PRNG key per seed, got shape {keys.shape}")
-    devices = jax.local_devices()
-    if len(devices) > 1 and len(keys) % len(devices):
-        print(f"{len(keys)} seeds do not divide evenly over {len(devices)} devices: training on one device")
-    elif len(devices) > 1:
-        mesh = jax.sharding.Mesh(np.array(devices), ("seed",))
-        keys = jax.device_put(keys, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seed")))
-    return keys
+def evaluate(params, env, key, config: Config = Config(), num_envs=None):
+    """Deterministic success rate on the commanded goal, e.g. evaluate(params, env, key);
+    compiled once per (env, config, num_envs)."""
+    greedy = make_policy(env.g_star, config, default_head(env.action_spec), deterministic=True)
+    return float(runner.evaluation(env, config, num_envs or config.eval_envs, greedy)(params, key))
 
 
-def split_keys(key, n, over_seeds):
-    """n new keys from a key (2,), or from each seed's key (S, 2): a tuple of n (..., 2)."""
-    split = lambda k: tuple(jax.random.split(k, n))
-    return jax.vmap(split)(key) if over_seeds else split(key)
-
-
-def make_loop(config: Config, env, overrides, over_seeds):
-    """The training loop, for one seed or (over_seeds) for a leading axis of seeds."""
-    check_config(config)
-    if env is None:
-        env = make_env(config.env)
-    if over_seeds and not env.is_jax:
-        raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
-                         "seed by seed with make_train")
-    network_obs_dim(env, config)                                    # checks obs_columns
-    pieces = make_pieces(env, config, **overrides)
-    envs = batched(env, config.num_envs)
-    spread = jax.vmap if over_seeds else (lambda f: f)               # over the seed axis
-    compiled = jax.jit if env.is_jax else (lambda f, **_: f)        # host envs: a Python loop
-    init_fn = compiled(spread(partial(init_run, env, envs, config, pieces)))
-    # Donated arguments are overwritten in place: the replay buffer (over 1 GB per seed at the
-    # paper's scale) and the train state are never copied from one epoch to the next.
-    collect_fn = compiled(spread(partial(collect, envs, config, pieces)), donate_argnums=(1, 2))
-    update_fn = jax.jit(spread(partial(update_epoch, config=config, pieces=pieces)), donate_argnums=0)
-    eval_fn = make_evaluate(env, config, pieces, config.eval_envs, over_seeds)
-    split = jax.jit(partial(split_keys, over_seeds=over_seeds), static_argnums=1)
-    steps_per_epoch = config.num_envs * config.unroll_length
-
-    def train(key):
-        k_init, key = split(key, 2)
-        state, runner, buffer = init_fn(k_init)
-        rows, start = [], time.perf_counter()
-        for epoch in range(1, config.num_epochs + 1):
-            key, k_collect, k_update, k_eval = split(key, 4)
-            runner, buffer, row = collect_fn(state.params, runner, buffer, k_collect)
-            if np.min(buffer.size) >= config.min_replay:            # the same for every seed
-                state, info = update_fn(state, buffer, k_update)
-                check_finite(info, epoch)
-                row.update(info)
-            last = epoch == config.num_epochs or (
-                config.max_seconds is not None and time.perf_counter() - start >= config.max_seconds)
-            report = epoch % config.eval_every == 0 or last
-            if report:
-                row["eval_success"] = eval_fn(state.params, k_eval)
-            row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch, **row,
-                   "wall_time": time.perf_counter() - start}
-            rows.append({k: np.asarray(v) for k, v in row.items()})  # () or (S,) each
-            if config.verbose and report:
-                print(progress_line({k: np.mean(v) for k, v in rows[-1].items()}), flush=True)
-            if last:
-                break
-        names = list(dict.fromkeys(k for row in rows for k in row))
-        shape = (len(key),) if over_seeds else ()
-        metrics = {k: np.stack([np.broadcast_to(row.get(k, math.nan), shape) for row in rows], axis=-1)
-                   for k in names}                                    # (S, epochs) or (epochs,)
-        return state.params, metrics if over_seeds else {k: v.tolist() for k, v in metrics.items()}
-
-    return train
-
-
-def check_finite(info, epoch):
-    """Stop at the first non-finite loss with a sentence, not a wall of nan metrics."""
-    bad = [f"{name} = {np.asarray(v)}" for name, v in info.items() if not np.isfinite(np.asarray(v)).all()]
-    if bad:
-        raise FloatingPointError(
-            f"{', '.join(bad)} at epoch {epoch}: lower the learning rate (lr), check "
-            f"observations and goals for nan, or raise logsumexp_penalty")
-
-
-PROGRESS = "critic {critic_loss:.2f} acc {critic_accuracy:.2f} | entropy {entropy:.2f} α {alpha:.3f}"
-
-
-def progress_line(row, tail=PROGRESS):
-    """One line per evaluation, short enough for a notebook's output area (~100 columns):
-    epoch, env steps and steps per second, the success rate of the deterministic evaluation
-    (eval) and of the training episodes (train), then the algorithm's own `tail` (a format
-    string over the row's metrics; a metric not measured yet shows nan)."""
-    get = lambda k: row.get(k, math.nan)
-    names = [name for _, name, _, _ in string.Formatter().parse(tail) if name]
-    return (f"epoch {int(row['epoch']):4d} | {int(row['env_steps']):7d} steps "
-            f"{row['env_steps'] / row['wall_time']:5.0f}/s | eval {get('eval_success'):.2f} "
-            f"train {get('train_success'):.2f} | " + tail.format(**{n: get(n) for n in names}))
-
-
-# ----------------------------------------------------------------------------------------
-# 9. Saving and loading parameters (.npz, one array per leaf, named by its path)
-# ----------------------------------------------------------------------------------------
-def save(path, params):
-    """Write a parameter pytree (dicts, lists, arrays) to `path` as .npz."""
-    leaves = jax.tree_util.tree_flatten_with_path(params)[0]
-    name = lambda p: "/".join(str(getattr(k, "key", getattr(k, "idx", k))) for k in p)
-    with open(path, "wb") as f:  # a file object, so np.savez keeps the name as given
-        np.savez(f, **{name(p): np.asarray(x) for p, x in leaves})
-
-
-def load(path):
-    """Read what `save` wrote: the same nested dicts and lists of jnp arrays."""
-    tree = {}
-    with np.load(path) as f:
-        for name in f.files:
-            *parents, leaf = name.split("/")
-            node = tree
-            for part in parents:
-                node = node.setdefault(part, {})
-            node[leaf] = jnp.asarray(f[name])
-
-    def rebuild(node):  # dicts whose keys are 0, 1, ... were lists
-        if not isinstance(node, dict):
-            return node
-        if node and all(k.isdigit() for k in node):
-            return [rebuild(node[str(i)]) for i in range(len(node))]
-        return {k: rebuild(v) for k, v in node.items()}
-
-    return rebuild(tree)
+def policy(params, env, config: Config, head=None):
+    """The deterministic actor commanded g*, as (key, obs (E, N, obs_dim)) -> numpy actions,
+    for a host env stepped from Python (Tag has no action mask), e.g. tag.evaluate_policy(env,
+    icrl.policy(params, env, config), key). head: ICRL's unless given (PPO's: ppo.head(env))."""
+    greedy = make_policy(env.g_star, config, head or default_head(env.action_spec), deterministic=True)
+    no_mask = lambda obs: jnp.zeros((*obs.shape[:2], 0), bool)
+    return lambda key, obs: np.asarray(greedy(params, key, jnp.asarray(obs), no_mask(jnp.asarray(obs))).action)

@@ -4,13 +4,14 @@ from __future__ import annotations
 import math
 import textwrap
 
+import jax
 import jax.numpy as jnp
 import matplotlib
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib import animation, ticker
 
-from minicrl import icrl
+from minicrl import icrl, runner
 
 STEPS = ticker.EngFormatter(sep="")   # step counts as 40k, 1.5M: six-digit ticks run together
 
@@ -70,16 +71,17 @@ def seed_bands(ax, metrics, key="eval_success", label=None, color=None):
     return line
 
 
-def grid_episodes(env, params, key, config=icrl.Config(), pieces=None, episodes=3):
+def grid_episodes(env, params, key, config=icrl.Config(), episodes=3):
     """Agents' cells (L, N, 2) along the first `episodes` deterministic episodes of one env,
     and each frame's episode number (L,)."""
-    pieces = pieces or icrl.make_pieces(env, config)
-    tr, done, _ = icrl.rollout_from_reset(icrl.batched(env, 1), config, pieces, True, params, key,
-                                          episodes * env.episode_limit)
-    ends = np.flatnonzero(np.asarray(done[:, 0]))
+    greedy = icrl.make_policy(env.g_star, config, icrl.default_head(env.action_spec), deterministic=True)
+    keep = lambda carry, out, mask, done, info: (carry.obs[0], carry.episode_id[0], done[0])
+    obs, episode, done = runner.from_reset(icrl.batched(env, 1), greedy, params, key,
+                                           episodes * env.episode_limit, keep)
+    ends = np.flatnonzero(np.asarray(done))
     length = ends[episodes - 1] + 1 if len(ends) >= episodes else len(done)
-    cells = np.asarray(jnp.argmax(tr.obs[:length, 0, :, : env.num_cells], axis=-1))  # (L, N)
-    return np.stack(np.divmod(cells, env.shape[1]), axis=-1), np.asarray(tr.episode_id[:length, 0, 0])
+    cells = np.asarray(jnp.argmax(obs[:length, :, : env.num_cells], axis=-1))  # (L, N)
+    return np.stack(np.divmod(cells, env.shape[1]), axis=-1), np.asarray(episode[:length])
 
 
 def headline(fig, title):
@@ -119,7 +121,6 @@ def tag_states(env, policy, key, steps=None):
     """Snapshots (tag.TagState, a batch of one arena) along `steps` env steps of `policy`
     (default: one episode). policy: (key, obs (1, N, obs_dim)) -> actions (1, N, 2), e.g.
     tag.greedy_policy(env) or icrl.policy(params, env, config)."""
-    import jax
     envs = env.batched(1)
     k_reset, key = jax.random.split(key)
     obs, state = envs.reset(k_reset)
@@ -155,35 +156,22 @@ def animate_tag(env, states, path=None, fps=10, max_frames=100, size=200, title=
 
 
 # ---- SMAX-lite battles ----------------------------------------------------------------------
-def battle_states(env, key, params=None, config=icrl.Config(), pieces=None):
+def random_valid(params, key, obs, mask):
+    """A policy of uniformly random valid actions (params unused), as icrl.make_policy's are called."""
+    return icrl.ActorOut(jax.random.categorical(key, jnp.where(mask, 0.0, -jnp.inf)), None, None)
+
+
+def battle_states(env, key, params=None, config=icrl.Config()):
     """The env states of one SMAX-lite episode from reset, up to its last step: the
     deterministic actor commanded g* where params are given, else random valid actions.
     Returns a SmaxState whose leaves are numpy arrays (L, ...). The states are those before
     each step, so the battle's end is among them with end="after" (the default) only."""
-    import jax
-
-    if params is not None:
-        pieces = pieces or icrl.make_pieces(env, config)
-
-    def act(key, obs, state):
-        mask = env.action_mask(state)
-        if params is None:
-            return jax.random.categorical(key, jnp.where(mask, 0.0, -jnp.inf))
-        return icrl.act_on_goal(params, key, obs[None], mask[None], pieces.g_star, config,
-                                pieces.head, True, config.obs_columns).action[0]
-
-    def body(carry, key):
-        obs, state = carry
-        k_act, k_env = jax.random.split(key)
-        obs, next_state, done, _ = env.step(k_env, state, act(k_act, obs, state))
-        return (obs, next_state), (state, done)
-
-    @jax.jit
-    def run(key):
-        k_reset, k_run = jax.random.split(key)
-        return jax.lax.scan(body, env.reset(k_reset), jax.random.split(k_run, env.episode_limit))[1]
-
-    states, done = jax.tree.map(np.asarray, run(key))
+    policy = random_valid if params is None else \
+        icrl.make_policy(env.g_star, config, icrl.default_head(env.action_spec), deterministic=True)
+    keep = lambda carry, out, mask, done, info: (jax.tree.map(lambda x: x[0], carry.env_state), done[0])
+    run = jax.jit(lambda params, key: runner.from_reset(icrl.batched(env, 1), policy, params, key,
+                                                        env.episode_limit, keep))
+    states, done = jax.tree.map(np.asarray, run(params, key))
     length = int(np.argmax(done)) + 1 if done.any() else len(done)
     return jax.tree.map(lambda x: x[:length], states)
 

@@ -25,76 +25,39 @@ from __future__ import annotations
 
 import dataclasses
 from functools import partial
-import math
-import time
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-from minicrl import icrl
+from minicrl import icrl, runner
 from minicrl.envs import BatchedEnv, batched, make_env
 
 ALGOS = ("ippo", "mappo")
 
 
 @dataclasses.dataclass(frozen=True)
-class Config:
-    """PPO's settings, with PureJaxRL's names; batch and network sizes are icrl.Config's."""
-    env: str = "grid:switches"      # environment name, see minicrl.make_env
-    seed: int = 0
-    num_envs: int = 64              # as ICRL: 64 envs x 16 steps = 1,024 env steps per epoch
-    unroll_length: int = 16         # env steps per environment per epoch (PureJaxRL: NUM_STEPS)
-    num_epochs: int = 300           # one epoch = collect, then update_epochs passes over it
+class Config(runner.RunConfig):
+    """PPO's settings, with PureJaxRL's names, after the run's (runner.RunConfig, ICRL's too:
+    64 envs x 16 steps = 1,024 env steps per epoch, (128, 128) MLPs). Per-env settings:
+    minicrl.presets (the sweep's ent_coef and lr)."""
     update_epochs: int = 4          # passes over each rollout
     num_minibatches: int = 4        # 4 x 4 = 16 gradient steps per epoch, as ICRL's 16 updates
     gamma: float = 0.99             # discount of the sparse return
     gae_lambda: float = 0.95        # GAE's bias-variance trade-off
     clip_eps: float = 0.2           # PPO's ratio clip, also used for the value clip
-    ent_coef: float = 0.01          # entropy bonus (chosen per env by a sweep, see TUNED)
+    ent_coef: float = 0.01          # entropy bonus
     vf_coef: float = 0.5            # weight of the value loss
     max_grad_norm: float = 0.5      # global gradient norm clip
-    lr: float = 3e-4                # Adam learning rate (chosen per env by a sweep, see TUNED)
-    hidden: tuple = (128, 128)      # MLP widths, ICRL's
-    obs_columns: tuple | None = None  # the observation columns the networks see (None: all), ICRL's
-    eval_envs: int = 64             # environments of one deterministic evaluation
-    eval_every: int = 5             # epochs between evaluations
-    max_seconds: float | None = None  # stop after this much wall time (benchmarks)
-    verbose: bool = True            # print one line per evaluation
-
-    def __post_init__(self):  # a list of widths is fine too; jit needs a hashable config
-        object.__setattr__(self, "hidden", tuple(self.hidden))
-        if self.obs_columns is not None:
-            object.__setattr__(self, "obs_columns", tuple(int(c) for c in self.obs_columns))
-
-
-# The pre-declared sweep of benchmarks/baselines.py --sweep (ent_coef {0, 0.01, 0.05} x lr
-# {3e-4, 1e-3}, one seed, once per env and algorithm) chose the grids' settings; the tables
-# are in its docstring. smax:2s3z: benchmarks/smax.py --sweep (ent_coef {0, 0.01} x lr {3e-4,
-# 1e-3}, 450 s each): every setting of both baselines ended at 0.000 without one training
-# win, so the tie keeps Config's defaults. Tuning seed: 0 everywhere (reported seeds: 10-12).
-# An env without an entry (smax:3m) uses Config's defaults.
-TUNED = {
-    ("grid:maze", "ippo"): {"ent_coef": 0.01, "lr": 1e-3},
-    ("grid:maze", "mappo"): {"ent_coef": 0.05, "lr": 1e-3},
-    ("grid:switches", "ippo"): {"ent_coef": 0.0, "lr": 3e-4},
-    ("grid:switches", "mappo"): {"ent_coef": 0.0, "lr": 1e-3},
-    ("smax:2s3z", "ippo"): {"ent_coef": 0.01, "lr": 3e-4},
-    ("smax:2s3z", "mappo"): {"ent_coef": 0.01, "lr": 3e-4},
-}
-
-
-def tuned_config(env: str, algo: str = "ippo", **overrides) -> Config:
-    """Config(env=env) with the sweep's ent_coef and lr for this env and algo, then overrides."""
-    return Config(**{"env": env, **TUNED.get((env, algo), {}), **overrides})
+    lr: float = 3e-4                # Adam learning rate
 
 
 def check_config(config: Config) -> None:
     """Turn the usual mistakes into one sentence each, before any JAX trace."""
-    for name in ("num_envs", "unroll_length", "num_epochs", "update_epochs", "num_minibatches",
-                 "eval_envs", "eval_every"):
+    runner.check_run_config(config)
+    for name in ("update_epochs", "num_minibatches"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
     for name in ("gamma", "gae_lambda"):
@@ -276,7 +239,7 @@ def update_epoch(state: icrl.TrainState, traj: Transition, last_value, key, conf
 
 
 # ----------------------------------------------------------------------------------------
-# 5. The loop: collect on g* with icrl's acting, update, evaluate with icrl's evaluation
+# 5. The loop: icrl.train's, with PPO's epoch (collect on g*, GAE, clipped updates)
 # ----------------------------------------------------------------------------------------
 def goal_reward(obs, next_obs, done, info):
     """The paper's sparse reward: 1.0 at each step in the goal state, else 0. -> (E,)."""
@@ -286,168 +249,113 @@ def goal_reward(obs, next_obs, done, info):
     return jnp.asarray(info["goal_reached"], jnp.float32)
 
 
+def head(env):
+    """PPO's action head for the env's actions."""
+    return categorical_head if env.action_spec.kind == "discrete" else gaussian_head
+
+
 class Setup(NamedTuple):
-    """What make_train wires into the loop besides the config."""
+    """What one run wires together, built once (make_setup)."""
+    config: Config
+    env: Any
+    envs: BatchedEnv       # config.num_envs copies of env, batched
     algo: str              # "ippo" or "mappo": what the critic sees
-    kind: str              # "discrete" or "continuous" actions
     reward_fn: Callable    # (obs, next_obs, done, info) -> (E,); next_obs at a done step is a reset's
-    pieces: icrl.Pieces    # m_g, g* and the head, as icrl's acting and evaluation take them
+    g_star: jax.Array      # (goal_dim,) the commanded goal
+    policy: Callable       # (params, key, obs, mask) -> ActorOut: the stochastic actor on g*
+    critic_dim: int        # the critic's input: obs_dim (IPPO) or the world state's size (MAPPO)
+    update: Callable       # update_epoch, with the config bound: (state, trajectory, last_value, key)
 
 
-def no_goal(obs):
-    """PPO's evaluation records no goals (it reads only success): a placeholder m_g, so that
-    an env whose m_g cannot run (SMAX-lite with dead_bits=False) is still evaluated."""
-    return jnp.zeros(1)
-
-
-def acting_pieces(env) -> icrl.Pieces:
-    """The parts of icrl.Pieces that acting and evaluation use; the losses' stay None."""
-    head = categorical_head if env.action_spec.kind == "discrete" else gaussian_head
-    return icrl.Pieces(loss_fn=None, relabel=None, m_g=no_goal, g_star=jnp.asarray(env.g_star, jnp.float32),
-                       head=head, target_entropy=None, sample_batch=None, actor_loss=None)
-
-
-def critic_input(envs: BatchedEnv, runner: icrl.Runner, algo, columns):
-    """What the critic sees now, (E, N, critic_dim): the observations' `columns` or the world state."""
-    return icrl.network_view(runner.obs, columns) if algo == "ippo" else jnp.asarray(envs.world_state(runner.env_state))
-
-
-@jax.jit
-def record(params, g_star, obs, x, mask, out, reward, done):
-    """This step's Transition, leaves (E, N, ...); the env's reward and done go to all its agents."""
-    E, N = obs.shape[:2]
-    if reward.shape != (E,):
-        raise ValueError(f"reward_fn must return one reward per environment, shape {(E,)}, got {reward.shape}")
-    per_agent = lambda v: jnp.broadcast_to(v[:, None], (E, N))
-    return Transition(obs, x, mask, out.critic_action, out.log_prob, value(params, x, g_star),
-                      per_agent(reward.astype(jnp.float32)), per_agent(done))
-
-
-def rollout_step(envs: BatchedEnv, params, config: Config, setup: Setup, runner: icrl.Runner, key):
-    """All agents of all environments act on g* (icrl.act_on_goal); one env step."""
-    k_act, k_env = jax.random.split(key)
-    p = setup.pieces
-    mask = jnp.asarray(envs.action_mask(runner.env_state))                  # (E, N, n)
-    x = critic_input(envs, runner, setup.algo, config.obs_columns)
-    obs = icrl.network_view(runner.obs, config.obs_columns)  # the actor's, the critic's and the buffer's
-    out = icrl.act_on_goal(params, k_act, obs, mask, p.g_star, config, p.head, False)
-    next_obs, env_state, done, info = envs.step(k_env, runner.env_state, out.action)
-    next_obs, done = jnp.asarray(next_obs), jnp.asarray(done)
-    reward = jnp.asarray(setup.reward_fn(runner.obs, next_obs, done, info))
-    transition = record(params, p.g_star, obs, x, mask, out, reward, done)
-    runner = icrl.Runner(env_state, next_obs, runner.episode_id + done.astype(jnp.int32))
-    return runner, (transition, done, jnp.asarray(info["success"]))
-
-
-def rollout(envs, params, config, setup, runner, key):
-    """unroll_length steps: inside lax.scan for JAX envs, a Python loop for host envs (as icrl.rollout)."""
-    step = lambda r, k: rollout_step(envs, params, config, setup, r, k)
-    return icrl.scan_or_loop(step, runner, jax.random.split(key, config.unroll_length), envs.is_jax)
-
-
-def collect(envs, config, setup, params, runner, key):
-    """One epoch of data: (runner, trajectory (T, E, N, ...), V(x_T) (E, N), statistics).
-    train_success is nan in an epoch where no episode ended."""
-    runner, (traj, done, success) = rollout(envs, params, config, setup, runner, key)
-    last_value = value(params, critic_input(envs, runner, setup.algo, config.obs_columns), setup.pieces.g_star)
-    episodes = done.sum()
-    return runner, traj, last_value, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
-
-
-def init_run(envs, env, config, setup, critic_dim, key):
-    """Fresh parameters, optimiser state and environments for one seed."""
-    k_init, k_reset = jax.random.split(key)
-    obs, env_state = envs.reset(k_reset)
-    runner = icrl.Runner(env_state, jnp.asarray(obs), jnp.zeros(config.num_envs, jnp.int32))
-    obs_dim = icrl.network_obs_dim(env, config)
-    params = init_params(k_init, obs_dim, env.action_spec, setup.pieces.g_star.shape[0], critic_dim, config)
-    return icrl.TrainState(params, optimizer(config).init(params)), runner
-
-
-def epoch_keys(key, epoch):
-    """One epoch's keys (collect, update, evaluate), from the run's key and the epoch number,
-    so that a seed draws the same numbers alone or vmapped beside others."""
-    k_collect, k_update, k_eval = jax.random.split(jax.random.fold_in(key, epoch), 3)
-    return k_collect, k_update, k_eval
-
-
-class Run(NamedTuple):
-    """The compiled pieces of a run (of one seed, or vmapped over a leading axis of seeds)."""
-    init: Callable         # key -> (TrainState, Runner)
-    keys: Callable         # key, epoch -> (k_collect, k_update, k_eval)
-    collect: Callable      # params, runner, key -> (runner, trajectory, last_value, statistics)
-    update: Callable       # state, trajectory, last_value, key -> (state, losses)
-    evaluate: Callable     # params, key -> deterministic success rate
-
-
-def make_run(config: Config, env, algo, reward_fn, over_seeds=False) -> Run:
-    """Check the inputs and compile the run's pieces, as icrl.make_loop does."""
+def make_setup(config: Config, env=None, algo="ippo", reward_fn=None) -> Setup:
+    """Check the inputs, make the env (make_env(config.env) unless given), compile acting and updating once."""
     check_config(config)
     if algo not in ALGOS:
         raise ValueError(f"algo must be one of {ALGOS}, got {algo!r}")
-    if env is None:
-        env = make_env(config.env)
+    env = make_env(config.env) if env is None else env
     envs = batched(env, config.num_envs)
     if algo == "mappo" and envs.world_state is None:
         raise ValueError("algo='mappo' needs the env's world state for its centralised critic, and this "
                          "environment has no world_state(state) (host envs: BatchedEnv.world_state)")
-    if over_seeds and not env.is_jax:
-        raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
-                         "seed by seed with make_train")
-    icrl.network_obs_dim(env, config)                               # checks obs_columns
-    setup = Setup(algo, env.action_spec.kind, reward_fn or goal_reward, acting_pieces(env))
-    probe = batched(env, 1)
-    critic_dim = icrl.network_obs_dim(env, config) if algo == "ippo" else \
-        np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
-    spread = jax.vmap if over_seeds else (lambda f: f)               # over the seed axis
-    compiled = jax.jit if env.is_jax else (lambda f: f)             # host envs: a Python loop
-    return Run(
-        init=compiled(spread(partial(init_run, envs, env, config, setup, critic_dim))),
-        keys=jax.jit(jax.vmap(epoch_keys, in_axes=(0, None)) if over_seeds else epoch_keys),
-        collect=compiled(spread(partial(collect, envs, config, setup))),
-        update=jax.jit(spread(partial(update_epoch, config=config, g_star=setup.pieces.g_star, kind=setup.kind))),
-        evaluate=icrl.make_evaluate(env, config, setup.pieces, config.eval_envs, over_seeds))
+    obs_dim, probe = runner.network_obs_dim(env, config), batched(env, 1)
+    critic_dim = obs_dim if algo == "ippo" else np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
+    g_star = jnp.asarray(env.g_star, jnp.float32)
+    update = jax.jit(partial(update_epoch, config=config, g_star=g_star, kind=env.action_spec.kind))
+    return Setup(config, env, envs, algo, reward_fn or goal_reward, g_star,
+                 icrl.make_policy(g_star, config, head(env)), critic_dim, update)
 
 
-def run_epochs(run: Run, key, config: Config):
-    """The loop of train() and train_seeds(): collect, update, evaluate, one row per epoch.
-    Returns the final params and the rows, whose values are () or (S,) arrays."""
-    steps_per_epoch = config.num_envs * config.unroll_length       # env steps, not agent steps
-    state, runner = run.init(key)
-    rows, start = [], time.perf_counter()
-    for epoch in range(1, config.num_epochs + 1):
-        k_collect, k_update, k_eval = run.keys(key, epoch)
-        runner, traj, last_value, row = run.collect(state.params, runner, k_collect)
-        state, info = run.update(state, traj, last_value, k_update)
-        icrl.check_finite(info, epoch)
-        row.update(info)
-        last = epoch == config.num_epochs or (
-            config.max_seconds is not None and time.perf_counter() - start >= config.max_seconds)
-        report = epoch % config.eval_every == 0 or last
-        if report:
-            row["eval_success"] = run.evaluate(state.params, k_eval)
-        row = {"epoch": epoch, "env_steps": epoch * steps_per_epoch, **row,
-               "wall_time": time.perf_counter() - start}
-        rows.append({k: np.asarray(v) for k, v in row.items()})
-        if config.verbose and report:
-            print(icrl.progress_line({k: np.mean(v) for k, v in rows[-1].items()}, PROGRESS), flush=True)
-        if last:
-            return state.params, rows
+def critic_input(setup: Setup, carry: runner.EnvCarry):
+    """What the critic sees now, (E, N, critic_dim): the observations' columns or the world state."""
+    if setup.algo == "ippo":
+        return runner.network_view(carry.obs, setup.config.obs_columns)
+    return jnp.asarray(setup.envs.world_state(carry.env_state))
 
 
-def make_loop(config: Config, env, algo, reward_fn, over_seeds):
-    """train(key) -> (params, metrics) for one seed, or for keys (S, 2) when over_seeds."""
-    run = make_run(config, env, algo, reward_fn, over_seeds)
+@jax.jit
+def record(obs, x, v, mask, out, reward, done):
+    """This step's Transition, leaves (E, N, ...), with V(x) = v; the env's reward and done go
+    to all its agents."""
+    E, N = obs.shape[:2]
+    if reward.shape != (E,):
+        raise ValueError(f"reward_fn must return one reward per environment, shape {(E,)}, got {reward.shape}")
+    per_agent = lambda v: jnp.broadcast_to(v[:, None], (E, N))
+    return Transition(obs, x, mask, out.critic_action, out.log_prob, v,
+                      per_agent(reward.astype(jnp.float32)), per_agent(done))
 
-    def train(key):
-        params, rows = run_epochs(run, key, config)
-        names = list(dict.fromkeys(k for row in rows for k in row))
-        shape = (len(key),) if over_seeds else ()
-        metrics = {k: np.stack([np.broadcast_to(row.get(k, math.nan), shape) for row in rows], axis=-1)
-                   for k in names}                                    # (S, epochs) or (epochs,)
-        return params, metrics if over_seeds else {k: v.tolist() for k, v in metrics.items()}
 
-    return train
+def env_step(setup: Setup, params, carry: runner.EnvCarry, key):
+    """Every agent of every env acts on g*; one env step, its sparse reward and its rows."""
+    x = critic_input(setup, carry)
+    after, out, mask, done, info = runner.step_envs(setup.envs, setup.policy, params, carry, key)
+    reward = jnp.asarray(setup.reward_fn(carry.obs, after.obs, done, info))
+    obs = runner.network_view(carry.obs, setup.config.obs_columns)      # the actor's and the buffer's
+    rows = record(obs, x, value(params, x, setup.g_star), mask, out, reward, done)
+    return after, (rows, done, jnp.asarray(info["success"]))
+
+
+def collect(setup: Setup, params, envs: runner.EnvCarry, key):
+    """One epoch of data: (envs, trajectory (T, E, N, ...), V(x_T) (E, N), statistics).
+    train_success is nan in an epoch where no episode ended."""
+    step = partial(env_step, setup, params)
+    envs, (traj, done, success) = runner.rollout(setup.envs, step, envs, key, setup.config.unroll_length)
+    last_value = value(params, critic_input(setup, envs), setup.g_star)
+    episodes = done.sum()
+    return envs, traj, last_value, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
+
+
+class Carry(NamedTuple):
+    """What one seed carries from epoch to epoch."""
+    state: icrl.TrainState
+    envs: runner.EnvCarry
+    key: jax.Array        # the run's key: epoch e draws its keys from fold_in(key, e)
+    epoch: jax.Array      # epochs done
+    eval_key: jax.Array   # the evaluation key of the latest epoch
+
+
+def init_run(setup: Setup, key):
+    """Fresh parameters, optimiser state and environments for one seed."""
+    k_init, k_reset = jax.random.split(key)
+    envs = runner.reset(setup.envs, k_reset)
+    obs_dim = runner.network_obs_dim(setup.env, setup.config)
+    params = init_params(k_init, obs_dim, setup.env.action_spec, setup.g_star.shape[0], setup.critic_dim,
+                         setup.config)
+    state = icrl.TrainState(params, optimizer(setup.config).init(params))
+    return Carry(state, envs, key, jnp.zeros((), jnp.int32), key)
+
+
+def epoch(setup: Setup, carry: Carry):
+    """One epoch of PPO: collect on g*, then GAE and update_epochs passes of minibatch steps.
+    Its keys come from the run's key and the epoch's number, so that a seed draws the same
+    numbers alone or vmapped beside others."""
+    n = carry.epoch + 1
+    k_collect, k_update, k_eval = jax.random.split(jax.random.fold_in(carry.key, n), 3)
+    envs, traj, last_value, row = collect(setup, carry.state.params, carry.envs, k_collect)
+    state, info = setup.update(carry.state, traj, last_value, k_update)
+    return Carry(state, envs, carry.key, n, k_eval), {**row, **info}
+
+
+PROGRESS = "value loss {value_loss:.4f} | entropy {entropy:.2f} | kl {approx_kl:.4f}"  # progress_line's tail
 
 
 def make_train(config: Config, env=None, algo="ippo", reward_fn=None):
@@ -455,24 +363,28 @@ def make_train(config: Config, env=None, algo="ippo", reward_fn=None):
     lists named as ICRL's (epoch, env_steps, wall_time, eval_success, train_success, ...).
 
     env defaults to make_env(config.env); algo is "ippo" or "mappo"; reward_fn(obs, next_obs,
-    done, info) -> (E,) replaces the sparse goal reward (obs (E, N, obs_dim))."""
-    return make_loop(config, env, algo, reward_fn, over_seeds=False)
+    done, info) -> (E,) replaces the sparse goal reward (obs (E, N, obs_dim)). The loop is
+    icrl.train's."""
+    setup = make_setup(config, env, algo, reward_fn)
+    greedy = icrl.make_policy(setup.g_star, config, head(setup.env), deterministic=True)
+    learner = runner.Learner(init=partial(init_run, setup), warm_up=None, epoch=partial(epoch, setup),
+                             evaluate=runner.evaluate_on(setup.env, config.eval_envs, greedy),
+                             warm_up_epochs=0, progress=PROGRESS, is_jax=setup.env.is_jax)
+    return partial(icrl.train, runner.Run(learner), config)
 
 
 def train_seeds(config: Config, keys, env=None, algo="ippo", reward_fn=None):
-    """Train one seed per key at once, each epoch's pieces vmapped over a seed axis (JAX envs).
+    """Train one seed per key at once, the loop's pieces vmapped over a seed axis (JAX envs).
 
     keys: (S, 2). Seed k computes what make_train(...)(keys[k]) computes; a time budget
     (max_seconds) is shared by all seeds. Several local devices share the seeds out
-    (icrl.place_seeds). Returns params with a leading seed axis and metrics {name: (S, epochs)
+    (runner.place_seeds). Returns params with a leading seed axis and metrics {name: (S, epochs)
     array}, as icrl.train_seeds.
     """
-    return make_loop(config, env, algo, reward_fn, over_seeds=True)(icrl.place_seeds(keys))
+    return make_train(config, env, algo, reward_fn)(runner.place_seeds(keys))
 
 
 def evaluate(params, env, key, config: Config = Config(), num_envs=None):
-    """Deterministic success rate on g*, first episode of each env (icrl.evaluate_envs)."""
-    return float(icrl.make_evaluate(env, config, acting_pieces(env), num_envs or config.eval_envs)(params, key))
-
-
-PROGRESS = "value loss {value_loss:.4f} | entropy {entropy:.2f} | kl {approx_kl:.4f}"  # progress_line's tail
+    """Deterministic success rate on g*, first episode of each env (runner.success_rate)."""
+    greedy = icrl.make_policy(env.g_star, config, head(env), deterministic=True)
+    return float(runner.evaluation(env, config, num_envs or config.eval_envs, greedy)(params, key))

@@ -12,9 +12,7 @@ jax.config.update("jax_default_matmul_precision", "highest")
 def optimised(request):
     """`make test` turns XLA's optimisations off (JAX_DISABLE_MOST_OPTIMIZATIONS=1): most tests
     compile far more than they run. A test marked `optimised` runs long enough to gain from them,
-    so it gets them back (grid:switches' 200 epochs: 63 s instead of 131 s on one core, the very
-    same curve). Not every learning test is marked: with them, grid:maze's seed collapses at its
-    last evaluations (1, 1, 1, 0.59, 0.34), and smax:tiny's run is bound by its compile."""
+    so it gets them back (the timings: benchmarks/results/settings_history.txt)."""
     if request.node.get_closest_marker("optimised") is None:
         yield
         return
