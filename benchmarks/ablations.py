@@ -20,7 +20,7 @@ run scored by the mean of its last 3 evaluations (stats.final_score):
 A study counts only where default ICRL reaches a median final win rate (success) >= 0.5;
 otherwise `ablation_<study>_<env>_status: inconclusive (...)` says why (the issue asks it of
 SMAX; the grid is held to it too). Budgets are in epochs, so runs
-repeat bit for bit on a CPU; one SMAX epoch = 64 envs x 25 steps (benchmarks/smax.py's ICRL_SMAX).
+repeat bit for bit on a CPU; one SMAX epoch = 64 envs x 25 steps (minicrl.presets' ICRL SMAX-lite settings).
 
     python benchmarks/ablations.py                                  # everything, default budgets
     python benchmarks/ablations.py --studies relabel learner --maps --seeds 4   # grid only
@@ -38,10 +38,9 @@ import sys
 import jax
 import numpy as np
 
-from minicrl import icrl, igcbc, relabeling, stats
+from minicrl import icrl, igcbc, presets, relabeling, runner, stats
 from minicrl.envs import make_env
 from minicrl.envs.smax import NUM_MOVES, UNIT_NAMES
-from smax import ICRL_SMAX   # the SMAX-lite knobs, one place (benchmarks/smax.py)
 
 DEFAULTS = {"goal": "health", "unit_types": "all", "relabel": "geometric", "learner": "icrl"}
 VARIANTS = {"goal": ("health", "identity"), "unit_types": ("all", "teammates", "none"),
@@ -56,15 +55,14 @@ def label(env_name):
 
 
 def config_for(env_name, args):
-    if env_name.startswith("smax:"):
-        return icrl.Config(env=env_name, num_epochs=args.smax_epochs, verbose=args.verbose, **ICRL_SMAX)
-    return icrl.Config(env=env_name, num_epochs=args.grid_epochs, verbose=args.verbose)
+    epochs = args.smax_epochs if env_name.startswith("smax:") else args.grid_epochs
+    return presets.config("icrl", env_name, num_epochs=epochs, verbose=args.verbose)
 
 
 def train_one_by_one(config, keys, env, **slots):
     """What icrl.train_seeds returns, one seed after another: the same numbers (seed k is
     make_train's run on keys[k], tests/test_seeds.py), and on SMAX-lite faster on a CPU: on
-    3m (ICRL_SMAX, one core) 4 seeds vmapped made 2,800 env steps per second in all, one seed
+    3m (ICRL's SMAX preset, one core) 4 seeds vmapped made 2,800 env steps per second in all, one seed
     alone 3,550 (0.8x), where 4 grid seeds vmapped make 1.6x one seed's (benchmarks/seeds.py)."""
     train = icrl.make_train(config, env, **slots)       # compiled once, for every seed
     runs = [train(k) for k in keys]
@@ -99,14 +97,12 @@ def action_shares(env, params, config, key):
     """How often each ally unit type moves, stops and attacks under the deterministic policy,
     over one episode_limit of steps from reset in config.eval_envs envs, living allies only
     (a dead unit can only stop). params: one seed's. -> {type name: {move, stop, attack}}."""
-    pieces = icrl.make_pieces(env, config)
-    envs = icrl.batched(env, config.eval_envs)
-    tr, _, _ = icrl.rollout_from_reset(envs, config, pieces, True, params, key, env.episode_limit)
-    L, E, N, _ = tr.obs.shape
-    out = icrl.act_on_goal(params, key, tr.obs.reshape(L * E, N, -1), tr.mask.reshape(L * E, N, -1),
-                           pieces.g_star, config, pieces.head, True)
-    action = np.asarray(out.action).reshape(L, E, N)
-    alive = np.asarray(tr.mask.sum(-1) > 1)                                  # (L, E, N)
+    greedy = icrl.make_policy(env.g_star, config, icrl.default_head(env.action_spec), deterministic=True)
+    keep = lambda carry, out, mask, done, info: (out.action, mask)
+    action, mask = runner.from_reset(icrl.batched(env, config.eval_envs), greedy, params, key,
+                                     env.episode_limit, keep)
+    action = np.asarray(action)                                              # (L, E, N)
+    alive = np.asarray(mask.sum(-1) > 1)                                     # (L, E, N)
     shares = {}
     for unit_type in sorted(set(env.allies)):
         rows = alive & (np.asarray(env.allies) == unit_type)[None, None, :]

@@ -13,7 +13,7 @@ a fresh deterministic evaluation over 256 environments. Prints `name: value` lin
 
 The sweep (declared before it ran): ent_coef {0, 0.01, 0.05} x lr {3e-4, 1e-3}, ICRL's widths
 (128, 128), seed 0, once per env and algorithm; the best has the highest final success, ties
-going to fewer env steps to 90%, then to the first in the table. Its choice is ppo.TUNED,
+going to fewer env steps to 90%, then to the first in the table. Its choice is in minicrl.presets,
 which the benchmark uses. It ran on epoch budgets (--epochs 12 on the maze, 24 on switches),
 which do not depend on the machine's load.
 Final success (256 envs) / env steps to the first evaluation >= 0.9:
@@ -39,11 +39,10 @@ import math
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from grid import first_reaching   # benchmarks/grid.py, the same rule for ICRL's own benchmark
-from minicrl import icrl, ppo
+from minicrl import icrl, ppo, presets
 from minicrl.envs import make_env
 
 ALGOS = ("icrl", "ippo", "mappo")
@@ -59,7 +58,7 @@ def run(env_name, algo, seed, budget, epochs=None, **overrides):
         params, metrics = icrl.make_train(config)(jax.random.PRNGKey(seed))
         score = icrl.evaluate
     else:
-        config = ppo.tuned_config(env_name, algo, **common, **overrides)
+        config = presets.config(algo, env_name, **common, **overrides)
         params, metrics = ppo.make_train(config, algo=algo)(jax.random.PRNGKey(seed))
         score = ppo.evaluate
     final = score(params, make_env(env_name), jax.random.PRNGKey(10_000 + seed), config, num_envs=256)
@@ -108,28 +107,24 @@ def timed(fn, *args):
 
 
 def icrl_pieces(env, config):
-    """ICRL's jitted collect and update with a full buffer, as icrl.make_train builds them."""
-    pieces, envs = icrl.make_pieces(env, config), icrl.batched(env, config.num_envs)
-    collect = jax.jit(partial(icrl.collect, envs, config, pieces))
-    update = jax.jit(partial(icrl.update_epoch, config=config, pieces=pieces))
-    obs, env_state = envs.reset(jax.random.PRNGKey(1))
-    runner = icrl.Runner(env_state, obs, jnp.zeros(config.num_envs, jnp.int32))
-    params = icrl.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_spec, env.goal_dim, config)
-    columns, n = config.num_envs * env.num_agents, env.action_spec.size
-    buffer = icrl.init_buffer(config.max_replay, icrl.Transition(
-        jnp.zeros((columns, env.obs_dim)), jnp.zeros((columns, n)), jnp.zeros((columns, n), bool),
-        jnp.zeros((columns, env.goal_dim)), jnp.zeros(columns, jnp.int32)))
-    state = icrl.TrainState(params, icrl.OPTIMIZER(config.lr).init(params))
+    """ICRL's compiled collect and update (icrl.make_setup's, as make_train wires them), on a full buffer."""
+    setup = icrl.make_setup(config, env)
+    carry = jax.jit(partial(icrl.init_run, setup))(jax.random.PRNGKey(0))
+    collect = jax.jit(partial(icrl.collect, setup))
+    params, envs, buffer = carry.state.params, carry.envs, carry.buffer
     for _ in range(config.max_replay // config.unroll_length):   # fill the buffer
-        runner, buffer, _ = collect(params, runner, buffer, jax.random.PRNGKey(2))
-    return (lambda k: collect(params, runner, buffer, k)), (lambda k: update(state, buffer, k))
+        envs, buffer, _ = collect(params, envs, buffer, jax.random.PRNGKey(2))
+    return (lambda k: collect(params, envs, buffer, k)), (lambda k: setup.update(carry.state, buffer, k))
 
 
 def ppo_pieces(env, config, algo):
-    run = ppo.make_run(config, env, algo, None)
-    state, runner = run.init(jax.random.PRNGKey(0))
-    _, traj, last_value, _ = run.collect(state.params, runner, jax.random.PRNGKey(1))
-    return (lambda k: run.collect(state.params, runner, k)), (lambda k: run.update(state, traj, last_value, k))
+    """PPO's compiled collect and update (ppo.make_setup's), on one collected rollout."""
+    setup = ppo.make_setup(config, env, algo)
+    carry = jax.jit(partial(ppo.init_run, setup))(jax.random.PRNGKey(0))
+    collect = jax.jit(partial(ppo.collect, setup))
+    _, traj, last_value, _ = collect(carry.state.params, carry.envs, jax.random.PRNGKey(1))
+    return (lambda k: collect(carry.state.params, carry.envs, k)), \
+        (lambda k: setup.update(carry.state, traj, last_value, k))
 
 
 def cost(envs, repeats):

@@ -1,4 +1,4 @@
-"""The paper's scale (icrl.PRESETS["paper"]) on smax:3m, measured on this CPU: FLOPs per epoch,
+"""The paper's scale (minicrl.presets.PAPER) on smax:3m, measured on this CPU: FLOPs per epoch,
 the CPU's GFLOP/s, a GPU estimate on paper, the peak memory of one epoch with and without
 buffer donation, and (with --smoke) a short training run beside the course's own settings
 (side by side, one core each). Prints `name: value` lines. Run through benchmarks/smax.py, or alone:
@@ -9,7 +9,7 @@ buffer donation, and (with --smoke) a short training run beside the course's own
 FLOPs come from XLA's own count, jit(...).lower(...).compile().cost_analysis(). XLA counts the
 body of a loop once, whatever its trip count, so the counts are taken per step and multiplied:
 one gradient step (update_step) x updates_per_epoch, plus one relabeling of the buffer; one
-env step of collection (rollout_step) x unroll_length.
+env step of collection (icrl.env_step) x unroll_length.
 
 GPU estimate: the updates' FLOPs for 50M env steps, divided by a fraction (10%, 30%, 60%) of
 the peak of one H100 SXM, dense, from NVIDIA's H100 Tensor Core GPU datasheet: 67 TFLOP/s
@@ -19,7 +19,7 @@ environment and is not FLOP-bound, so the estimate covers the updates only.
 Memory: one process per setting (the peak resident set, ru_maxrss, of a fresh process), that
 builds the preset's buffer, collects twice and updates once (2 gradient steps: a lax.scan's
 memory does not grow with its length), with the jitted collect and
-update donating their buffer and train state (as icrl.make_loop does), or not.
+update donating their buffer and train state (as the runner's chunks do), or not.
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 
-from minicrl import icrl
+from minicrl import icrl, presets, runner
 
 ENV = "smax:3m"
 ENV_STEPS = 50_000_000                                      # the paper's budget per run
@@ -45,20 +45,15 @@ FRACTIONS = (0.1, 0.3, 0.6)
 
 
 def preset(name, **overrides):
-    """Config for ENV with icrl.PRESETS[name] and the overrides."""
-    return icrl.Config(env=ENV, **{**icrl.PRESETS[name], "verbose": False, **overrides})
-
-
-def pieces_of(config):
-    """(env, batched envs, pieces) of a config, as make_loop builds them."""
-    env = icrl.make_env(config.env)
-    return env, icrl.batched(env, config.num_envs), icrl.make_pieces(env, config)
+    """Config for ENV: the paper's scale ("paper", presets.PAPER) or the course's ("smax")."""
+    settings = presets.PAPER if name == "paper" else presets.settings("icrl", ENV)
+    return icrl.Config(env=ENV, **{**settings, "verbose": False, **overrides})
 
 
 def abstract_run(config):
-    """Shapes of (train state, runner, buffer) of one seed, with nothing allocated."""
-    env, envs, pieces = pieces_of(config)
-    return jax.eval_shape(partial(icrl.init_run, env, envs, config, pieces), jax.random.PRNGKey(0))
+    """(setup, shapes of one seed's carry: train state, envs, buffer), with nothing allocated."""
+    setup = icrl.make_setup(config)
+    return setup, jax.eval_shape(partial(icrl.init_run, setup), jax.random.PRNGKey(0))
 
 
 def gflop(fn, *args):
@@ -68,38 +63,34 @@ def gflop(fn, *args):
     return cost["flops"] / 1e9
 
 
-def collect_step(envs, config, pieces, params, runner, key):
-    """One env step of collection, as collect takes it (stochastic actor)."""
-    return icrl.rollout_step(envs, params, config, pieces, False, runner, key)
-
-
 def flop_counts(config):
-    """GFLOP of one gradient step, one relabeling, and one env step of collection."""
-    env, envs, pieces = pieces_of(config)
-    state, runner, buffer = abstract_run(config)
+    """GFLOP of one gradient step, one relabeling, and one env step of collection (icrl.env_step,
+    the stochastic actor), each on the run's own compiled pieces."""
+    setup, carry = abstract_run(config)
     key = jax.ShapeDtypeStruct((2,), jnp.uint32)
-    future = jax.ShapeDtypeStruct(buffer.data.episode_id.shape, jnp.int32)
-    batch = jax.eval_shape(partial(pieces.sample_batch, batch_size=config.batch_size), key, buffer, future)
-    step = gflop(partial(icrl.update_step, config=config, pieces=pieces), state, batch, key)
-    relabel = gflop(partial(pieces.relabel, gamma=config.gamma), key, buffer.data.episode_id)
-    env_step = gflop(partial(collect_step, envs, config, pieces), state.params, runner, key)
+    future = jax.ShapeDtypeStruct(carry.buffer.data.episode_id.shape, jnp.int32)
+    batch = jax.eval_shape(partial(setup.pieces.sample_batch, batch_size=config.batch_size), key, carry.buffer, future)
+    step = gflop(partial(icrl.update_step, config=config, pieces=setup.pieces), carry.state, batch, key)
+    relabel = gflop(partial(setup.pieces.relabel, gamma=config.gamma), key, carry.buffer.data.episode_id)
+    env_step = gflop(partial(icrl.env_step, setup), carry.state.params, carry.envs, key)
     return step, relabel, env_step
 
 
 def measured_gflop_per_s(config, step_gflop, steps=20, repeats=3):
     """GFLOP/s of the preset's own gradient steps on this CPU: `steps` of them in one lax.scan
     on a full batch of random data, the best of `repeats` (compile excluded)."""
-    env, envs, pieces = pieces_of(config)
-    state, _, buffer = jax.jit(partial(icrl.init_run, env, envs, config, pieces))(jax.random.PRNGKey(0))
+    setup = icrl.make_setup(config)
+    carry = jax.jit(partial(icrl.init_run, setup))(jax.random.PRNGKey(0))
+    state, buffer = carry.state, carry.buffer
     batch = icrl.Batch(*(jax.random.normal(jax.random.PRNGKey(i), x.shape[1:]).astype(x.dtype)
                          for i, x in enumerate((buffer.data.obs, buffer.data.action))),
                        jnp.ones(buffer.data.mask.shape[1:], bool), jnp.zeros(buffer.data.goal.shape[1:]))
     batch = jax.tree.map(lambda x: x[: config.batch_size], batch)
-    del buffer
+    del buffer, carry
 
     @jax.jit
     def run(state, keys):
-        one = lambda s, k: (icrl.update_step(s, batch, k, config, pieces)[0], None)
+        one = lambda s, k: (icrl.update_step(s, batch, k, config, setup.pieces)[0], None)
         return jax.lax.scan(one, state, keys)[0]
 
     keys = jax.random.split(jax.random.PRNGKey(1), steps)
@@ -114,16 +105,18 @@ def measured_gflop_per_s(config, step_gflop, steps=20, repeats=3):
 
 def one_epoch_memory(donate):
     """Run in a child process: build the preset's buffer, collect twice, update once; print
-    the peak resident set in MB."""
+    the peak resident set in MB. donate: the runner's compiled chunks (the carry donated), or
+    the same epochs jitted without donation."""
     config = preset("paper", updates_per_epoch=2)   # a lax.scan's memory does not grow with its length
-    env, envs, pieces = pieces_of(config)
-    collect = jax.jit(partial(icrl.collect, envs, config, pieces), donate_argnums=(1, 2) if donate else ())
-    update = jax.jit(partial(icrl.update_epoch, config=config, pieces=pieces), donate_argnums=0 if donate else ())
-    state, runner, buffer = jax.jit(partial(icrl.init_run, env, envs, config, pieces))(jax.random.PRNGKey(0))
-    for k in jax.random.split(jax.random.PRNGKey(1), 2):
-        runner, buffer, _ = collect(state.params, runner, buffer, k)
-    state, _ = update(state, buffer, jax.random.PRNGKey(2))
-    jax.block_until_ready(state)
+    run = icrl.make_run(config)
+    carry = run.init(jax.random.PRNGKey(0))
+    for chunk in (runner.Chunk(1, 1, True, False), runner.Chunk(2, 1, False, False)):   # collect; collect, update
+        if donate:
+            carry, _ = run.epochs(carry, chunk)
+        else:
+            epoch = run.learner.warm_up if chunk.warm_up else run.learner.epoch
+            carry, _ = jax.jit(partial(runner.scan_epochs, epoch, 1))(carry)
+    jax.block_until_ready(carry)
     print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)   # KB on Linux
 
 
@@ -145,7 +138,7 @@ def children(*arg_lists, timeout=3600):
 
 
 def smoke(name, budget):
-    """Train ENV with PRESETS[name] for `budget` seconds (checked between epochs); print how far it got."""
+    """Train ENV with preset(name) for `budget` seconds (checked between chunks); print how far it got."""
     config = preset(name, max_seconds=budget, num_epochs=10**6)     # the clock stops it
     _, metrics = icrl.make_train(config)(jax.random.PRNGKey(0))
     updated = sum(1 for loss in metrics.get("critic_loss", []) if not math.isnan(loss))
@@ -169,7 +162,7 @@ def report(smoke_budget=None):
     print(f"paper_preset_collect_gflop: {collect:.1f}  # {config.unroll_length} x {env_step:.3f}")
     print(f"paper_preset_updates_per_epoch: {config.updates_per_epoch}")
     print(f"paper_preset_epochs: {epochs}  # ceil(50M / ({config.num_envs} x {config.unroll_length}))")
-    assert epochs == config.num_epochs, "PRESETS['paper']['num_epochs'] should reach 50M env steps"
+    assert epochs == config.num_epochs, "presets.PAPER['num_epochs'] should reach 50M env steps"
     cpu = measured_gflop_per_s(config, step)
     print(f"cpu_measured_gflop_per_s: {cpu:.1f}  # the preset's gradient steps, {jax.device_count()} "
           f"CPU device(s)")

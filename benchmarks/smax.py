@@ -63,7 +63,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from minicrl import icrl
+from minicrl import icrl, presets, runner
 from minicrl.envs import make_env
 from minicrl.envs.smax import NUM_MOVES
 from minicrl.stats import final_score, probability_of_improvement
@@ -210,14 +210,15 @@ def first_update_lengths(map_name, engines, episodes, seed=0):
     lasts the same steps in both; only a time-out differs (100 steps against 101). Prints <engine>_<map>_ippo_first_update_{win_rate, episode_length_p10,
     _p50, _p90}."""
     from minicrl import ppo
-    config = ppo.tuned_config(f"smax:{map_name}", "ippo", seed=seed, num_epochs=1, verbose=False)
+    config = presets.config("ippo", f"smax:{map_name}", seed=seed, num_epochs=1, verbose=False)
     params, _ = ppo.make_train(config, make_env(f"smax:{map_name}", dead_bits=False, end="battle"))(
         jax.random.PRNGKey(seed))
     for engine in engines:
         env = make_env(f"{engine}:{map_name}", dead_bits=False, end="battle")
-        envs = icrl.batched(env, episodes)
-        _, done, success = jax.jit(lambda p, k: icrl.rollout_from_reset(
-            envs, config, ppo.acting_pieces(env), False, p, k, env.episode_limit))(params, jax.random.PRNGKey(7))
+        policy = icrl.make_policy(env.g_star, config, ppo.head(env))           # stochastic, as in training
+        done, success = jax.jit(lambda p, k: runner.from_reset(icrl.batched(env, episodes), policy, p, k,
+                                                               env.episode_limit, runner.done_and_success))(
+            params, jax.random.PRNGKey(7))
         win, _, finished = first_episodes(done, success)
         lengths = np.argmax(np.asarray(done), axis=0)[np.asarray(done).any(0)] + 1
         name = f"{engine}_{map_name}_ippo_first_update"
@@ -235,9 +236,7 @@ def first_update_lengths(map_name, engines, episodes, seed=0):
 #   endbattle  the episode ends at the battle, as JaxMARL's own (end="battle"); not for ICRL,
 #            whose buffer must store the winning observation
 ENGINES, ALGOS = ("smax", "jaxmarl"), ("icrl", "ippo", "mappo")
-ICRL_SMAX = icrl.PRESETS["smax"]   # ICRL's SMAX-lite settings and their tuning seeds: see there
 FLAGS = ("nobits", "endbattle")
-PPO_EVAL_EVERY = 16   # epochs of 1,024 env steps: an evaluation every ~16k env steps, as ICRL_SMAX's
 
 
 def parse_stem(stem):
@@ -257,18 +256,14 @@ def parse_stem(stem):
 
 def stem_setup(stem, seed, budget, **overrides):
     """The env and config of one stem's run: (env, config), with `overrides` of its config."""
-    from minicrl import ppo
     engine, map_name, algo, nobits, endbattle = parse_stem(stem)
     env = make_env(f"{engine}:{map_name}", dead_bits=not (nobits and algo != "icrl"),
                    end="battle" if endbattle else "after")
     common = dict(seed=seed, num_epochs=10**7, max_seconds=budget, verbose=True)
-    if algo == "icrl":
-        view = env.columns_without_bits if nobits else None
-        config = icrl.Config(env=f"{engine}:{map_name}", obs_columns=view, **common, **ICRL_SMAX)
-        return env, dataclasses.replace(config, **overrides)
-    # the baselines' tuned settings are SMAX-lite's (ppo.TUNED), on both engines
-    config = ppo.tuned_config(f"smax:{map_name}", algo, eval_envs=256, eval_every=PPO_EVAL_EVERY, **common)
-    return env, dataclasses.replace(config, env=f"{engine}:{map_name}", **overrides)
+    if algo == "icrl" and nobits:
+        common["obs_columns"] = env.columns_without_bits
+    # minicrl.presets: both engines take SMAX-lite's settings
+    return env, presets.config(algo, f"{engine}:{map_name}", **{**common, **overrides})
 
 
 def train_run(stem, seed, budget, **overrides):
@@ -336,7 +331,7 @@ def learning(stems, seeds, budget, runs_dir):
 
 
 # The baselines' pre-declared sweep on a map (its tuning seed: 0, never a reported one); the
-# best setting by final win rate goes into ppo.TUNED by hand. Ties go to the higher best
+# best setting by final win rate goes into minicrl.presets by hand. Ties go to the higher best
 # evaluation, then to the earlier first training win, then to ppo.Config's own default.
 SWEEP = {"ent_coef": (0.0, 0.01), "lr": (3e-4, 1e-3)}
 

@@ -36,7 +36,7 @@ import time
 import jax
 import numpy as np
 
-from minicrl import icrl
+from minicrl import icrl, presets
 from minicrl.envs import make_env, tag
 
 VARIANTS = {"tag3": "tag:3", "tag6": "tag:6"}
@@ -168,9 +168,9 @@ def throughput():
 # Learning
 # ----------------------------------------------------------------------------------------
 def icrl_config(name, seed, budget):
-    assert icrl.PRESETS["tag"]["min_replay"] == make_env(name).episode_limit   # one whole episode
-    return icrl.Config(env=name, seed=seed, num_epochs=10**6, max_seconds=budget, verbose=False,
-                       **icrl.PRESETS["tag"])
+    config = presets.config("icrl", name, seed=seed, num_epochs=10**6, max_seconds=budget, verbose=False)
+    assert config.min_replay == make_env(name).episode_limit   # one whole episode
+    return config
 
 
 def train_icrl(env, name, seed, budget, **overrides):
@@ -186,9 +186,9 @@ def train_icrl_each(env, name, seed, budget):
 
 def train_ippo(env, name, seed, budget):
     from minicrl import ppo   # the baselines' module; its own tuned hyperparameters
-    config = ppo.tuned_config(name, "ippo", seed=seed, num_epochs=10**6, max_seconds=budget, verbose=False)
+    config = presets.config("ippo", name, seed=seed, num_epochs=10**6, max_seconds=budget, verbose=False)
     params, metrics = ppo.make_train(config, env, algo="ippo")(jax.random.PRNGKey(seed))
-    return icrl.policy(params, env, config, ppo.acting_pieces(env)), metrics
+    return icrl.policy(params, env, config, ppo.head(env)), metrics
 
 
 LEARNERS = {"icrl": train_icrl, "icrl_each": train_icrl_each, "ippo": train_ippo}

@@ -33,6 +33,7 @@ import numpy as np
 import optax
 
 from minicrl import runner
+from minicrl.gaussian import gaussian_params, tanh_gaussian_log_prob
 from minicrl.envs import BatchedEnv, batched, make_env  # noqa: F401  the env contract, re-exported
 from minicrl.runner import load, save  # noqa: F401  re-exported: icrl.save(path, params)
 
@@ -59,30 +60,16 @@ class Config(runner.RunConfig):
 
 def check_config(config: Config) -> None:
     """Turn the usual mistakes into one sentence each, before any JAX trace."""
-    runner.check_run_config(config)
-    if not 0.0 < config.gamma < 1.0:
-        raise ValueError(f"gamma must lie in (0, 1), got {config.gamma}")
-    for name in ("updates_per_epoch", "batch_size", "min_replay", "max_replay", "repr_dim"):
-        if int(getattr(config, name)) < 1:
-            raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
-    for name in ("lr", "tau"):
-        if not getattr(config, name) > 0:
-            raise ValueError(f"{name} must be positive, got {getattr(config, name)}")
-    if config.unroll_length > config.max_replay:
-        raise ValueError(f"unroll_length ({config.unroll_length}) exceeds max_replay ({config.max_replay})")
-    if config.min_replay > config.max_replay:
-        raise ValueError(f"min_replay ({config.min_replay}) exceeds max_replay ({config.max_replay})")
-    if config.loss_kind not in LOSS_KINDS:
-        raise ValueError(f"loss_kind must be one of {LOSS_KINDS}, got {config.loss_kind!r}")
-    if config.sample_rows not in SAMPLERS:
-        raise ValueError(f"sample_rows must be 'all' or 'choice', got {config.sample_rows!r}")
-    if config.critic_action not in CRITIC_ACTIONS:
-        raise ValueError(f"critic_action must be one of {CRITIC_ACTIONS}, got {config.critic_action!r}")
+    counts = ("updates_per_epoch", "batch_size", "min_replay", "max_replay", "repr_dim")
+    runner.check_fields(config, {**dict.fromkeys(counts, "count"), "lr": "> 0", "tau": "> 0", "gamma": "(0, 1)",
+                                 "loss_kind": LOSS_KINDS, "sample_rows": tuple(SAMPLERS),
+                                 "critic_action": CRITIC_ACTIONS})
+    for name in ("unroll_length", "min_replay"):
+        if getattr(config, name) > config.max_replay:
+            raise ValueError(f"{name} ({getattr(config, name)}) exceeds max_replay ({config.max_replay})")
 
 
-# ----------------------------------------------------------------------------------------
-# 1. Networks: an MLP is a list of layer dicts, and `mlp` applies it.
-# ----------------------------------------------------------------------------------------
+# ---- 1. Networks: an MLP is a list of layer dicts, and `mlp` applies it. -----------------
 def init_mlp(key, sizes):
     """Parameters of an MLP with layer sizes (in, h1, ..., out); hidden layers get LayerNorm."""
     layers = []
@@ -125,9 +112,7 @@ def init_params(key, obs_dim, action_spec, goal_dim, config: Config):
     }
 
 
-# ----------------------------------------------------------------------------------------
-# 2. The critic: f(o, a, g) = -||phi(o, a) - psi(g)||_2
-# ----------------------------------------------------------------------------------------
+# ---- 2. The critic: f(o, a, g) = -||phi(o, a) - psi(g)||_2 -------------------------------
 def phi(params, obs, action):
     """State-action representation. obs: (B, obs_dim), action: (B, action_dim) -> (B, d)."""
     return mlp(params["phi"], jnp.concatenate([obs, action], axis=-1))
@@ -158,9 +143,7 @@ def critic_f(params, obs, action, goal):
     return -jnp.sqrt((diff**2).sum(-1) + 1e-6)
 
 
-# ----------------------------------------------------------------------------------------
-# 3. InfoNCE: row i of F is a classification of which goal in the batch is i's future
-# ----------------------------------------------------------------------------------------
+# ---- 3. InfoNCE: row i of F is a classification of which goal in the batch is i's future ----
 LOSS_KINDS = ("symmetric", "forward", "backward")
 
 
@@ -193,9 +176,7 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     return loss + logsumexp_penalty * jnp.mean(row_lse**2)
 
 
-# ----------------------------------------------------------------------------------------
-# 4. Hindsight relabeling: the positive goal of step t is the goal achieved at t + Delta
-# ----------------------------------------------------------------------------------------
+# ---- 4. Hindsight relabeling: the positive goal of step t is the goal achieved at t + Delta ----
 def episode_ends(episode_id):
     """Last time index of the episode each step belongs to. episode_id: (T, B) -> (T, B).
 
@@ -235,9 +216,7 @@ def sample_future_indices(key, episode_id, gamma):
     return jnp.where(steps_left > 0, t + k, t)
 
 
-# ----------------------------------------------------------------------------------------
-# 5. The actor pi(a | o_i, g), one network shared by every agent
-# ----------------------------------------------------------------------------------------
+# ---- 5. The actor pi(a | o_i, g), one network shared by every agent ----------------------
 CRITIC_ACTIONS = ("relaxed", "softmax", "onehot")
 
 
@@ -279,31 +258,9 @@ def discrete_head(key, out, mask, config: Config, deterministic=False):
     return ActorOut(action, seen, log_prob)
 
 
-def gaussian_params(out):
-    """Actor output (B, 2 dim) -> mean, log std, each (B, dim); log std clipped to [-5, 2]."""
-    mean, log_std = jnp.split(out, 2, axis=-1)
-    return mean, jnp.clip(log_std, -5.0, 2.0)
-
-
-def gaussian_log_density(u, mean, log_std):
-    """log N(u; mean, exp(log_std)), coordinate by coordinate: all (B, dim) -> (B, dim)."""
-    return -0.5 * (((u - mean) / jnp.exp(log_std)) ** 2 + 2 * log_std + jnp.log(2 * jnp.pi))
-
-
-def gaussian_entropy(log_std):
-    """Entropy of N(mean, exp(log_std)): (B, dim) -> (B,)."""
-    return (log_std + 0.5 * jnp.log(2 * jnp.pi * jnp.e)).sum(-1)
-
-
-def tanh_gaussian_log_prob(u, mean, log_std):
-    """log-density of a = tanh(u) where u ~ N(mean, exp(log_std)): (B, dim) -> (B,)."""
-    # change of variables through tanh: log(1 - tanh(u)^2), in a form stable for large |u|
-    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
-    return (gaussian_log_density(u, mean, log_std) - log_det).sum(-1)
-
-
 def tanh_gaussian_head(key, out, mask, config: Config, deterministic=False):
-    """Actor output (B, 2 dim) = mean, log std -> ActorOut with a = tanh(u), u ~ N(mean, std)."""
+    """Actor output (B, 2 dim) = mean, log std -> ActorOut with a = tanh(u), u ~ N(mean, std)
+    (continuous actions; the densities are minicrl/gaussian.py's)."""
     mean, log_std = gaussian_params(out)
     u = mean if deterministic else mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
     a = jnp.tanh(u)
@@ -337,11 +294,9 @@ def make_policy(g_star, config: Config, head, deterministic=False):
     return jax.jit(partial(act_on_goal, g_star=jnp.asarray(g_star, jnp.float32), config=config, head=head))
 
 
-# ----------------------------------------------------------------------------------------
-# 6. Losses and one gradient step (actor and alpha, then the critic, on one minibatch;
-#    computed from the same parameters, which is the same thing: the critic's loss
-#    depends on neither the actor nor alpha)
-# ----------------------------------------------------------------------------------------
+# ---- 6. Losses and one gradient step ---------------------------------------------------
+# (actor, alpha and critic on one minibatch, all from the same parameters: the critic's loss
+# depends on neither the actor nor alpha, so this is the same as updating one after another)
 class Batch(NamedTuple):
     obs: jax.Array     # (B, obs_dim)     o_t of one agent
     action: jax.Array  # (B, action_dim)  the (soft) action that agent took, as stored
@@ -407,9 +362,7 @@ def update_step(state: TrainState, batch: Batch, key, config: Config, pieces: Pi
     return TrainState(optax.apply_updates(params, updates), opt_state), info
 
 
-# ----------------------------------------------------------------------------------------
-# 7. Trajectory replay buffer: (time, column, ...) with column = env x agent, oldest first
-# ----------------------------------------------------------------------------------------
+# ---- 7. Trajectory replay buffer: (time, column, ...) with column = env x agent, oldest first ----
 class Transition(NamedTuple):
     obs: jax.Array         # (..., obs_dim)
     action: jax.Array      # (..., action_dim) the critic's view of the action
@@ -472,9 +425,7 @@ SAMPLERS = {"all": sample_batch, "choice": partial(sample_batch, rows="choice")}
 
 
 
-# ----------------------------------------------------------------------------------------
-# 8. The loop (Algorithm 1): act on g*, store, relabel, update; evaluate every eval_every
-# ----------------------------------------------------------------------------------------
+# ---- 8. The loop (Algorithm 1): act on g*, store, relabel, update; evaluate every eval_every ----
 def record(obs, critic_action, mask, episode_id, m_g, columns=None):
     """One env step of N agents as N buffer rows: each agent's own observation (the `columns`
     the networks see), soft action and mask, and in every row the team's one achieved goal
@@ -489,46 +440,39 @@ def record(obs, critic_action, mask, episode_id, m_g, columns=None):
     return Transition(runner.network_view(obs, columns), critic_action, mask, achieved, ids)
 
 
-def make_pieces(env, config: Config, **overrides) -> Pieces:
-    """ICRL's own pieces for `env`, any of them replaced (overrides: Pieces' fields; None keeps
-    the default)."""
-    unknown = set(overrides) - set(Pieces._fields)
-    if unknown:
-        raise TypeError(f"unknown pieces {sorted(unknown)}; the pieces are {Pieces._fields}")
-    spec, target = env.action_spec, config.target_entropy
-    if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
-        target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
-    defaults = Pieces(infonce_loss, sample_future_indices, env.m_g, default_head(spec), float(target),
-                      SAMPLERS[config.sample_rows], actor_loss)
-    return defaults._replace(**{k: v for k, v in overrides.items() if v is not None})
-
-
 class Setup(NamedTuple):
-    """What one run wires together, built once (make_setup)."""
+    """What one run wires together, once (make_setup)."""
     config: Config
     env: Any
     envs: BatchedEnv     # config.num_envs copies of env, batched
     pieces: Pieces
     g_star: jax.Array    # (goal_dim,) the commanded goal
     policy: Callable     # (params, key, obs, mask) -> ActorOut: the stochastic actor on g*
-    record: Callable     # record, with m_g and the columns bound: (obs, critic_action, mask, episode_id)
-    update: Callable     # update_epoch, with the config and the pieces bound: (state, buffer, key)
+    record: Callable     # record with m_g and the columns bound: (obs, critic_action, mask, episode_id)
+    update: Callable     # update_epoch with the config and the pieces bound: (state, buffer, key)
 
 
 def make_setup(config: Config, env=None, g_star=None, **overrides) -> Setup:
-    """Check the config, make the env (make_env(config.env) unless given) and the pieces
-    (overrides: Pieces' fields), and compile acting, recording and updating once."""
+    """Check the config, make the env (make_env(config.env) unless given) and ICRL's pieces, any
+    of them replaced (overrides: Pieces' fields; None keeps one), and compile acting,
+    recording and updating once."""
     check_config(config)
     env = make_env(config.env) if env is None else env
     runner.network_obs_dim(env, config)                             # checks obs_columns
-    pieces = make_pieces(env, config, **overrides)
+    if set(overrides) - set(Pieces._fields):
+        raise TypeError(f"unknown pieces {sorted(set(overrides) - set(Pieces._fields))}; they are {Pieces._fields}")
+    spec, target = env.action_spec, config.target_entropy
+    if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
+        target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
+    pieces = Pieces(infonce_loss, sample_future_indices, env.m_g, default_head(spec), float(target),
+                    SAMPLERS[config.sample_rows], actor_loss)._replace(
+        **{k: v for k, v in overrides.items() if v is not None})
     g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
     goal = pieces.m_g(jnp.asarray(batched(env, 1).reset(jax.random.PRNGKey(0))[0][0]))
     if g_star.ndim != 1 or jnp.shape(goal)[-1] != g_star.shape[0]:
         raise ValueError(f"g_star has shape {g_star.shape} but the goal map m_g returns goals of "
                          f"shape {jnp.shape(goal)}: the commanded goal must be a vector of the goal size")
-    return Setup(config, env, batched(env, config.num_envs), pieces, g_star,
-                 make_policy(g_star, config, pieces.head),
+    return Setup(config, env, batched(env, config.num_envs), pieces, g_star, make_policy(g_star, config, pieces.head),
                  jax.jit(partial(record, m_g=pieces.m_g, columns=config.obs_columns)),
                  jax.jit(partial(update_epoch, config=config, pieces=pieces)))
 
@@ -561,8 +505,7 @@ def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces:
         batch = pieces.sample_batch(k_batch, buffer, future, config.batch_size)
         return update_step(state, batch, k_update, config, pieces)
 
-    keys = jax.random.split(k_steps, config.updates_per_epoch)
-    state, info = jax.lax.scan(one_step, state, keys)
+    state, info = jax.lax.scan(one_step, state, jax.random.split(k_steps, config.updates_per_epoch))
     return state, jax.tree.map(jnp.mean, info)
 
 
@@ -583,11 +526,10 @@ def init_run(setup: Setup, key):
     envs = runner.reset(setup.envs, k_reset)
     obs_dim, goal_dim = runner.network_obs_dim(env, config), setup.g_star.shape[0]
     params = init_params(k_params, obs_dim, env.action_spec, goal_dim, config)
-    columns = config.num_envs * env.num_agents
-    mask_size = jnp.asarray(setup.envs.action_mask(envs.env_state)).shape[-1]
+    C, mask_size = config.num_envs * env.num_agents, jnp.shape(setup.envs.action_mask(envs.env_state))[-1]
     buffer = init_buffer(config.max_replay, Transition(
-        jnp.zeros((columns, obs_dim)), jnp.zeros((columns, env.action_spec.size)),
-        jnp.zeros((columns, mask_size), bool), jnp.zeros((columns, goal_dim)), jnp.zeros(columns, jnp.int32)))
+        jnp.zeros((C, obs_dim)), jnp.zeros((C, env.action_spec.size)), jnp.zeros((C, mask_size), bool),
+        jnp.zeros((C, goal_dim)), jnp.zeros(C, jnp.int32)))
     return Carry(TrainState(params, OPTIMIZER(config.lr).init(params)), envs, buffer, key, key)
 
 
@@ -612,13 +554,18 @@ def make_train(config: Config, env=None, **overrides):
     overrides: loss_fn, relabel, m_g, g_star, head, sample_batch, actor_loss (see Pieces); the
     rest comes from `env`, which defaults to make_env(config.env). metrics: per-epoch lists.
     """
+    return partial(train, make_run(config, env, **overrides), config)
+
+
+def make_run(config: Config, env=None, **overrides) -> runner.Run:
+    """ICRL's per-seed functions for the runner, which compiles them on first use."""
     setup = make_setup(config, env, **overrides)
-    greedy = make_policy(setup.g_star, config, setup.pieces.head, deterministic=True)
     learner = runner.Learner(init=partial(init_run, setup), warm_up=partial(epoch, setup, update=False),
-                             epoch=partial(epoch, setup), evaluate=runner.evaluate_on(setup.env, config.eval_envs, greedy),
+                             epoch=partial(epoch, setup), evaluate=runner.evaluate_on(
+                                 setup.env, config.eval_envs, greedy_policy(setup.env, config, setup.pieces.head, setup.g_star)),
                              warm_up_epochs=math.ceil(config.min_replay / config.unroll_length) - 1,
                              progress=PROGRESS, is_jax=setup.env.is_jax)
-    return partial(train, runner.Run(learner), config)
+    return runner.Run(learner)
 
 
 def train(run: runner.Run, config, key):
@@ -633,27 +580,26 @@ def train(run: runner.Run, config, key):
 
 
 def train_seeds(config: Config, keys, env=None, **overrides):
-    """Train one seed per key at once: the loop's pieces are vmapped over a seed axis.
-
-    keys: (S, 2), e.g. jax.random.split(key, S). JAX envs only (a host env such as Tag steps
-    in Python, one seed at a time). Seed k computes what make_train(config, env, ...)(keys[k])
-    computes. With several local devices the seeds are spread over them (runner.place_seeds).
-    Returns params whose leaves have a leading seed axis, and metrics {name: (S, epochs) array}.
-    """
+    """Train one seed per key, keys (S, 2), at once (JAX envs): the loop vmapped over a seed
+    axis, spread over the local devices (runner.place_seeds). Seed k computes what
+    make_train(config, env, ...)(keys[k]) computes. -> params with a leading seed axis, and
+    metrics {name: (S, epochs) array}."""
     return make_train(config, env, **overrides)(runner.place_seeds(keys))
 
 
+def greedy_policy(env, config: Config, head=None, g_star=None):
+    """The deterministic actor for evaluation: on g* (env's unless given), with ICRL's head unless given."""
+    head = head or default_head(env.action_spec)
+    return make_policy(env.g_star if g_star is None else g_star, config, head, deterministic=True)
+
+
 def evaluate(params, env, key, config: Config = Config(), num_envs=None):
-    """Deterministic success rate on the commanded goal, e.g. evaluate(params, env, key);
-    compiled once per (env, config, num_envs)."""
-    greedy = make_policy(env.g_star, config, default_head(env.action_spec), deterministic=True)
-    return float(runner.evaluation(env, config, num_envs or config.eval_envs, greedy)(params, key))
+    """Deterministic success rate on g*, e.g. evaluate(params, env, key); compiled once per (env, config, num_envs)."""
+    return float(runner.evaluation(env, config, num_envs or config.eval_envs, greedy_policy(env, config))(params, key))
 
 
 def policy(params, env, config: Config, head=None):
-    """The deterministic actor commanded g*, as (key, obs (E, N, obs_dim)) -> numpy actions,
-    for a host env stepped from Python (Tag has no action mask), e.g. tag.evaluate_policy(env,
-    icrl.policy(params, env, config), key). head: ICRL's unless given (PPO's: ppo.head(env))."""
-    greedy = make_policy(env.g_star, config, head or default_head(env.action_spec), deterministic=True)
-    no_mask = lambda obs: jnp.zeros((*obs.shape[:2], 0), bool)
-    return lambda key, obs: np.asarray(greedy(params, key, jnp.asarray(obs), no_mask(jnp.asarray(obs))).action)
+    """The greedy actor on g* as (key, obs (E, N, obs_dim)) -> numpy actions, for a host env stepped from
+    Python without action masks: tag.evaluate_policy(env, icrl.policy(params, env, config), key).
+    head: ICRL's unless given (PPO's: ppo.head(env))."""
+    return partial(runner.numpy_actions, greedy_policy(env, config, head), params)

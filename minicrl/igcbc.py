@@ -23,14 +23,14 @@ What the buffer stores as the action (`icrl.Batch.action`) decides the likelihoo
     recovered: that raises an error.
   - continuous actions: the executed a = tanh(u) itself; its log-density under the
     tanh-squashed Gaussian is log N(atanh a; mean, std) - sum log(1 - a^2)
-    (`icrl.tanh_gaussian_log_prob`, the actor head's own).
+    (`gaussian.tanh_gaussian_log_prob`, the actor head's own).
 """
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
 
-from minicrl import icrl
+from minicrl import gaussian, icrl
 
 
 def discrete_log_likelihood(log_pi, stored_action):
@@ -44,9 +44,9 @@ def tanh_gaussian_log_likelihood(out, stored_action):
     """log-density of the executed a = tanh(u) under the actor's tanh-squashed Gaussian.
     out: (B, 2 dim) mean and log std (as `icrl.tanh_gaussian_head` reads them), stored_action:
     (B, dim) in (-1, 1) -> (B,). Actions are clipped inside (-1, 1) so that atanh stays finite."""
-    mean, log_std = icrl.gaussian_params(out)
+    mean, log_std = gaussian.gaussian_params(out)
     u = jnp.arctanh(jnp.clip(stored_action, -1.0 + 1e-6, 1.0 - 1e-6))
-    return icrl.tanh_gaussian_log_prob(u, mean, log_std)
+    return gaussian.tanh_gaussian_log_prob(u, mean, log_std)
 
 
 def bc_actor_loss(actor_params, params, key, batch: icrl.Batch, config: icrl.Config, head):
@@ -68,7 +68,7 @@ def bc_actor_loss(actor_params, params, key, batch: icrl.Batch, config: icrl.Con
         entropy = -(jnp.exp(log_pi) * log_pi).sum(-1).mean()
     elif out.shape[-1] == 2 * action_dim:                                           # continuous
         logp = tanh_gaussian_log_likelihood(out, batch.action)
-        entropy = icrl.gaussian_entropy(icrl.gaussian_params(out)[1]).mean()
+        entropy = gaussian.gaussian_entropy(gaussian.gaussian_params(out)[1]).mean()
     else:
         raise ValueError(f"the actor outputs {out.shape[-1]} numbers for actions of size {action_dim}: "
                          f"expected {action_dim} logits (discrete) or {2 * action_dim} (continuous)")

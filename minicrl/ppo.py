@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from minicrl import icrl, runner
+from minicrl import gaussian, icrl, runner
 from minicrl.envs import BatchedEnv, batched, make_env
 
 ALGOS = ("ippo", "mappo")
@@ -56,27 +56,15 @@ class Config(runner.RunConfig):
 
 def check_config(config: Config) -> None:
     """Turn the usual mistakes into one sentence each, before any JAX trace."""
-    runner.check_run_config(config)
-    for name in ("update_epochs", "num_minibatches"):
-        if int(getattr(config, name)) < 1:
-            raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
-    for name in ("gamma", "gae_lambda"):
-        if not 0.0 <= getattr(config, name) <= 1.0:
-            raise ValueError(f"{name} must lie in [0, 1], got {getattr(config, name)}")
-    for name in ("lr", "clip_eps", "max_grad_norm"):
-        if not getattr(config, name) > 0:
-            raise ValueError(f"{name} must be positive, got {getattr(config, name)}")
-    for name in ("ent_coef", "vf_coef"):
-        if not getattr(config, name) >= 0:
-            raise ValueError(f"{name} must be >= 0, got {getattr(config, name)}")
+    runner.check_fields(config, {"update_epochs": "count", "num_minibatches": "count", "gamma": "[0, 1]",
+                                 "gae_lambda": "[0, 1]", "lr": "> 0", "clip_eps": "> 0", "max_grad_norm": "> 0",
+                                 "ent_coef": ">= 0", "vf_coef": ">= 0"})
     if (config.num_envs * config.unroll_length) % config.num_minibatches:
         raise ValueError(f"num_minibatches ({config.num_minibatches}) must divide num_envs x "
                          f"unroll_length ({config.num_envs * config.unroll_length})")
 
 
-# ----------------------------------------------------------------------------------------
-# 1. Networks: icrl's MLPs; the actor sees (o_i, g*) as ICRL's, the critic (x_i, g*)
-# ----------------------------------------------------------------------------------------
+# ---- 1. Networks: icrl's MLPs; the actor sees (o_i, g*) as ICRL's, the critic (x_i, g*) ----
 def init_params(key, obs_dim, action_spec, goal_dim, critic_dim, config: Config):
     """The shared actor and critic. critic_dim: obs_dim (IPPO) or the world state's size (MAPPO)."""
     k_actor, k_critic = jax.random.split(key)
@@ -98,10 +86,9 @@ def value(params, critic_obs, g_star):
     return icrl.mlp(params["critic"], with_goal(critic_obs, g_star))[..., 0]
 
 
-# ----------------------------------------------------------------------------------------
-# 2. Action heads, called as icrl's heads are: (key, actor output, mask, config, deterministic)
-#    -> icrl.ActorOut(executed action, stored action, log pi(stored action))
-# ----------------------------------------------------------------------------------------
+# ---- 2. Action heads, called as icrl's heads are --------------------------------------
+# (key, actor output, mask, config, deterministic) -> icrl.ActorOut(executed action, stored
+# action, log pi(stored action))
 def categorical_head(key, out, mask, config: Config, deterministic=False):
     """Logits (B, n) -> a ~ Categorical (argmax if deterministic); masked actions have probability 0."""
     logits = icrl.mask_logits(out, mask)
@@ -115,7 +102,7 @@ def gaussian_head(key, out, mask, config: Config, deterministic=False):
     The buffer keeps u: its Gaussian log-prob is exact, where tanh would need atanh of
     actions at the bounds (the clip is outside the policy, as in PureJaxRL and CleanRL).
     """
-    mean, log_std = icrl.gaussian_params(out)
+    mean, log_std = gaussian.gaussian_params(out)
     u = mean if deterministic else mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
     return icrl.ActorOut(jnp.clip(u, -1.0, 1.0), u, log_prob_entropy(out, u, mask, "continuous")[0])
 
@@ -129,13 +116,11 @@ def log_prob_entropy(out, action, mask, kind):
         log_p = jax.nn.log_softmax(icrl.mask_logits(out, mask), axis=-1)        # (B, n)
         taken = jnp.take_along_axis(log_p, action[:, None].astype(jnp.int32), axis=-1)[:, 0]
         return taken, -(jnp.exp(log_p) * log_p).sum(-1)      # masked: 0 * -1e9 = 0, no nan
-    mean, log_std = icrl.gaussian_params(out)
-    return icrl.gaussian_log_density(action, mean, log_std).sum(-1), icrl.gaussian_entropy(log_std)
+    mean, log_std = gaussian.gaussian_params(out)
+    return gaussian.gaussian_log_density(action, mean, log_std).sum(-1), gaussian.gaussian_entropy(log_std)
 
 
-# ----------------------------------------------------------------------------------------
-# 3. Returns: generalised advantage estimation
-# ----------------------------------------------------------------------------------------
+# ---- 3. Returns: generalised advantage estimation ----------------------------------------
 def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
     """Advantages and returns of a rollout, both (T, B); returns = advantages + values.
 
@@ -162,9 +147,7 @@ def compute_gae(rewards, values, dones, last_value, gamma, gae_lambda):
     return advantages, advantages + values
 
 
-# ----------------------------------------------------------------------------------------
-# 4. The clipped objective and one epoch of minibatch updates
-# ----------------------------------------------------------------------------------------
+# ---- 4. The clipped objective and one epoch of minibatch updates -------------------------
 class Transition(NamedTuple):
     obs: jax.Array         # (..., obs_dim) o_t of one agent
     critic_obs: jax.Array  # (..., critic_dim) what V sees: o_t (IPPO) or the world state (MAPPO)
@@ -238,9 +221,7 @@ def update_epoch(state: icrl.TrainState, traj: Transition, last_value, key, conf
     return state, jax.tree.map(jnp.mean, info)
 
 
-# ----------------------------------------------------------------------------------------
-# 5. The loop: icrl.train's, with PPO's epoch (collect on g*, GAE, clipped updates)
-# ----------------------------------------------------------------------------------------
+# ---- 5. The loop: icrl.train's, with PPO's epoch (collect on g*, GAE, clipped updates) ----
 def goal_reward(obs, next_obs, done, info):
     """The paper's sparse reward: 1.0 at each step in the goal state, else 0. -> (E,)."""
     if "goal_reached" not in info:
@@ -365,12 +346,17 @@ def make_train(config: Config, env=None, algo="ippo", reward_fn=None):
     env defaults to make_env(config.env); algo is "ippo" or "mappo"; reward_fn(obs, next_obs,
     done, info) -> (E,) replaces the sparse goal reward (obs (E, N, obs_dim)). The loop is
     icrl.train's."""
+    return partial(icrl.train, make_run(config, env, algo, reward_fn), config)
+
+
+def make_run(config: Config, env=None, algo="ippo", reward_fn=None) -> runner.Run:
+    """PPO's per-seed functions for the runner, which compiles them on first use."""
     setup = make_setup(config, env, algo, reward_fn)
     greedy = icrl.make_policy(setup.g_star, config, head(setup.env), deterministic=True)
     learner = runner.Learner(init=partial(init_run, setup), warm_up=None, epoch=partial(epoch, setup),
                              evaluate=runner.evaluate_on(setup.env, config.eval_envs, greedy),
                              warm_up_epochs=0, progress=PROGRESS, is_jax=setup.env.is_jax)
-    return partial(icrl.train, runner.Run(learner), config)
+    return runner.Run(learner)
 
 
 def train_seeds(config: Config, keys, env=None, algo="ippo", reward_fn=None):

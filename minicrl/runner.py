@@ -1,7 +1,7 @@
 """The machinery every learner's loop needs, and no algorithm: ICRL (icrl.py) and PPO (ppo.py)
 both train through it, so the two compare like for like.
 
-    1. settings   RunConfig, the fields both learners share; check_run_config
+    1. settings   RunConfig, the fields both learners share; check_fields
     2. acting     EnvCarry, reset, step_envs, rollout, from_reset, success_rate, evaluation
     3. compiling  Learner (one seed's pure functions), Run (them compiled: one seed or a seed
                   axis, a lax.scan per chunk of epochs or a Python loop), place_seeds
@@ -31,9 +31,7 @@ import numpy as np
 from minicrl.envs import batched
 
 
-# ----------------------------------------------------------------------------------------
-# 1. Settings both learners share, with the same defaults (icrl.Config and ppo.Config add theirs)
-# ----------------------------------------------------------------------------------------
+# ---- 1. Settings both learners share, with the same defaults (icrl.Config and ppo.Config add theirs) ----
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
     """What a run is, whichever learner runs it."""
@@ -57,11 +55,25 @@ class RunConfig:
             object.__setattr__(self, "obs_columns", tuple(int(c) for c in self.obs_columns))
 
 
-def check_run_config(config: RunConfig) -> None:
-    """The shared fields' mistakes, one sentence each, before any JAX trace."""
-    for name in ("num_envs", "unroll_length", "num_epochs", "eval_envs", "eval_every"):
-        if int(getattr(config, name)) < 1:
-            raise ValueError(f"{name} must be a positive integer, got {getattr(config, name)}")
+RULES = {   # what a config's field may be, and how the error says it
+    "count": (lambda v: int(v) >= 1, "a positive integer"),
+    "> 0": (lambda v: v > 0, "positive"),
+    ">= 0": (lambda v: v >= 0, ">= 0"),
+    "(0, 1)": (lambda v: 0.0 < v < 1.0, "in (0, 1)"),
+    "[0, 1]": (lambda v: 0.0 <= v <= 1.0, "in [0, 1]"),
+}
+
+
+def check_fields(config, rules):
+    """A config's mistakes, one sentence each, before any JAX trace. rules: {field: a key of
+    RULES, or a tuple of the allowed values}; the run's own counts are always checked."""
+    run = {name: "count" for name in ("num_envs", "unroll_length", "num_epochs", "eval_envs", "eval_every")}
+    for name, rule in {**run, **rules}.items():
+        value = getattr(config, name)
+        ok, wanted = (value in rule, f"one of {rule}") if isinstance(rule, tuple) else \
+            (RULES[rule][0](value), RULES[rule][1])
+        if not ok:
+            raise ValueError(f"{name} must be {wanted}, got {value!r}")
 
 
 def network_view(obs, columns):
@@ -80,9 +92,7 @@ def network_obs_dim(env, config: RunConfig):
     return len(columns)
 
 
-# ----------------------------------------------------------------------------------------
-# 2. Acting: every agent of every env acts on g*, one env step at a time
-# ----------------------------------------------------------------------------------------
+# ---- 2. Acting: every agent of every env acts on g*, one env step at a time --------------
 class EnvCarry(NamedTuple):
     """The environments between two steps."""
     env_state: Any
@@ -135,6 +145,12 @@ def done_and_success(carry, out, mask, done, info):
     return done, jnp.asarray(info["success"])
 
 
+def numpy_actions(policy, params, key, obs):
+    """policy's actions as numpy, for a host env stepped from Python without action masks (Tag)."""
+    obs = jnp.asarray(obs)
+    return np.asarray(policy(params, key, obs, jnp.zeros((*obs.shape[:2], 0), bool)).action)
+
+
 def success_rate(envs, policy, params, key, length):
     """The success rate of the first episode of each env, from reset: with a deterministic
     policy commanded g*, the evaluation of both learners."""
@@ -161,9 +177,7 @@ def evaluation(env, config: RunConfig, num_envs, policy):
     return _EVALUATIONS[cache_key]
 
 
-# ----------------------------------------------------------------------------------------
-# 3. Compiling a learner: one seed or a seed axis; a scan per chunk, or a Python loop
-# ----------------------------------------------------------------------------------------
+# ---- 3. Compiling a learner: one seed or a seed axis; a scan per chunk, or a Python loop ----
 class Learner(NamedTuple):
     """One seed's pure functions. A carry is a NamedTuple with `state` (its .params are what
     train returns) and `eval_key` (the key of the latest epoch's evaluation)."""
@@ -176,13 +190,17 @@ class Learner(NamedTuple):
     is_jax: bool            # the env's flag: compile, or loop in Python
 
 
-def scan_epochs(epoch, length, carry):
-    """`length` epochs in one lax.scan; rows {name: (length,)}."""
-    return jax.lax.scan(lambda c, _: epoch(c), carry, None, length=length)
+def scan_epochs(epoch, slots, carry, length):
+    """`length` epochs in one lax.scan of `slots` steps, the ones past `length` skipped, so that
+    chunks of every length up to `slots` share one compiled program. rows {name: (slots,)}: the
+    skipped epochs' rows are zeros."""
+    zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(epoch, carry)[1])
+    skip = lambda c: (c, zeros)
+    return jax.lax.scan(lambda c, i: jax.lax.cond(i < length, epoch, skip, c), carry, jnp.arange(slots))
 
 
-def loop_epochs(epoch, length, carry):
-    """The same `length` epochs in a Python loop (host envs)."""
+def loop_epochs(epoch, slots, carry, length):
+    """The same `length` epochs in a Python loop (host envs); `slots` unused."""
     rows = []
     for _ in range(length):
         carry, row = epoch(carry)
@@ -198,28 +216,33 @@ class Run:
         self.learner, self.compiled = learner, {}
 
     def compile(self, name, fn, over_seeds, donate=False):
+        """fn(x, n), compiled once per name (n is traced, so any n shares the program), vmapped
+        over x's leading seed axis if over_seeds; host envs run fn as it is."""
         if (name, over_seeds) not in self.compiled:
             if over_seeds and not self.learner.is_jax:
                 raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
                                  "seed by seed with make_train")
-            fn = jax.vmap(fn) if over_seeds else fn
+            fn = jax.vmap(fn, in_axes=(0, None)) if over_seeds else fn
             # donated, the carry (replay buffer: over 1 GB per seed at the paper's scale) is updated in place
             self.compiled[name, over_seeds] = jax.jit(fn, donate_argnums=0 if donate else ()) \
                 if self.learner.is_jax else fn
         return self.compiled[name, over_seeds]
 
     def init(self, key):
-        return self.compile("init", self.learner.init, jnp.ndim(key) == 2)(key)
+        init = lambda key, _: self.learner.init(key)
+        return self.compile("init", init, jnp.ndim(key) == 2)(key, 0)
 
     def epochs(self, carry, chunk: Chunk):
         """chunk.length epochs (warm-up epochs if chunk.warm_up) -> (carry, rows {name: (L,) or (S, L)})."""
         epoch = self.learner.warm_up if chunk.warm_up else self.learner.epoch
-        run = partial(scan_epochs if self.learner.is_jax else loop_epochs, epoch, chunk.length)
-        return self.compile((chunk.warm_up, chunk.length), run, jnp.ndim(carry.eval_key) == 2, donate=True)(carry)
+        run = partial(scan_epochs if self.learner.is_jax else loop_epochs, epoch, chunk.slots)
+        name = ("warm_up" if chunk.warm_up else "epochs", chunk.slots)
+        carry, rows = self.compile(name, run, jnp.ndim(carry.eval_key) == 2, donate=True)(carry, chunk.length)
+        return carry, {k: v[..., :chunk.length] for k, v in rows.items()}
 
     def evaluate(self, carry):
-        evaluate = lambda c: self.learner.evaluate(c.state.params, c.eval_key)
-        return self.compile("evaluate", evaluate, jnp.ndim(carry.eval_key) == 2)(carry)
+        evaluate = lambda c, _: self.learner.evaluate(c.state.params, c.eval_key)
+        return self.compile("evaluate", evaluate, jnp.ndim(carry.eval_key) == 2)(carry, 0)
 
 
 def place_seeds(keys):
@@ -239,14 +262,13 @@ def place_seeds(keys):
     return keys
 
 
-# ----------------------------------------------------------------------------------------
-# 4. The log: chunks of epochs, the budget, the progress line, the finite check, the metrics
-# ----------------------------------------------------------------------------------------
+# ---- 4. The log: chunks of epochs, the budget, the progress line, the finite check, the metrics ----
 class Chunk(NamedTuple):
     first: int       # its first epoch, counted from 1
     length: int      # epochs in it
     warm_up: bool    # its epochs only collect
     evaluate: bool   # its last epoch is evaluated (every eval_every epochs, and the last)
+    slots: int       # the most epochs a chunk holds (eval_every): the compiled scan's length
 
 
 class Log:
@@ -266,7 +288,7 @@ class Log:
         for first, end in zip([1, *(e + 1 for e in ends)], ends):
             if self.out_of_time:
                 return
-            yield Chunk(first, end - first + 1, end <= w, end % c.eval_every == 0 or end == c.num_epochs)
+            yield Chunk(first, end - first + 1, end <= w, end % c.eval_every == 0 or end == c.num_epochs, c.eval_every)
 
     def evaluation_due(self, chunk: Chunk):
         """After a chunk: evaluate at its scheduled end, or because the budget is spent and it ends the run."""
@@ -321,9 +343,7 @@ def progress_line(row, tail):
             f"train {get('train_success'):.2f} | " + tail.format(**{n: get(n) for n in names}))
 
 
-# ----------------------------------------------------------------------------------------
-# 5. Saving and loading parameters (.npz, one array per leaf, named by its path)
-# ----------------------------------------------------------------------------------------
+# ---- 5. Saving and loading parameters (.npz, one array per leaf, named by its path) ------
 def save(path, params):
     """Write a parameter pytree (dicts, lists, arrays) to `path` as .npz."""
     leaves = jax.tree_util.tree_flatten_with_path(params)[0]

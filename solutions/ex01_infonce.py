@@ -1,4 +1,4 @@
-"""Exercise 01, answered: the critic's energy and the InfoNCE loss (SPEC section 2).
+"""Exercise 01, answered: the critic's energy and the InfoNCE loss (the paper's Section 4, Eq. 2).
 
 The critic scores every pair in a batch at once: row i of the energy matrix F holds how well
 (o_i, a_i) matches each goal g_j, and the diagonal holds the true pairs (goal j = i is the

@@ -1,4 +1,4 @@
-"""Exercise 02, answered: hindsight relabeling and the critic's batch (SPEC section 2).
+"""Exercise 02, answered: hindsight relabeling and the critic's batch (the paper's Section 4).
 
 The buffer holds trajectories as (T, C) columns (C = env x agent), oldest row first. The
 positive goal of step t is the goal achieved Delta >= 1 steps later in the *same* episode,

@@ -1,4 +1,4 @@
-"""Exercise 03, answered: choosing the goal map m_g (SPEC sections 2 and 6).
+"""Exercise 03, answered: choosing the goal map m_g (the paper's Section 4 and appendices).
 
 A goal map turns the joint observation of all agents, obs (N, obs_dim), into the achieved
 goal g; the commanded goal g* says which g counts as success. In the grid worlds agent i

@@ -3,7 +3,7 @@
 The actor samples a discrete action, but the critic and the actor's gradient need a
 differentiable action. Gumbel-softmax gives both: the argmax of (logits + Gumbel noise) is
 an exact sample of softmax(logits), and softmax((logits + noise) / tau) is a soft, relaxed
-version of the same sample (the paper's Appendix C; SPEC section 2).
+version of the same sample (the paper's Appendix C).
 """
 import jax
 import jax.numpy as jnp

@@ -1,6 +1,6 @@
 """Small seeded runs whose numbers pin what the learners compute: each epoch's losses and
 statistics, and each parameter leaf's sum and norm at the end. tests/test_reference.py holds
-today's code to tests/fixtures/reference_run.json, written by this file from the code it names
+the code to tests/fixtures/reference_run.json, written by this file from the code it names
 (so that a refactor of the loop cannot change the algorithm unseen). Rewrite it only when the
 algorithm is meant to change, under make test's XLA settings:
 

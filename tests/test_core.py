@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from minicrl import icrl
+from minicrl import icrl, runner
 from minicrl.envs import ActionSpec, make_env
 from minicrl.envs.grid import MOVES, GridState
 from minicrl.envs.smax import SCENARIOS as SMAX_SCENARIOS
@@ -595,11 +595,11 @@ def test_wrong_g_star_size(name, g_star):
 
 def test_check_finite():
     with pytest.raises(FloatingPointError, match="critic_loss") as err:
-        icrl.check_finite({"critic_loss": float("nan")}, 3)
+        runner.check_finite({"critic_loss": float("nan")}, 3)
     assert "3" in str(err.value)
     with pytest.raises(FloatingPointError, match="actor_loss"):
-        icrl.check_finite({"critic_loss": jnp.asarray(1.0), "actor_loss": jnp.asarray(jnp.inf)}, 1)
-    icrl.check_finite({"critic_loss": jnp.asarray(0.5), "alpha": 1.0}, 2)  # finite: no error
+        runner.check_finite({"critic_loss": jnp.asarray(1.0), "actor_loss": jnp.asarray(jnp.inf)}, 1)
+    runner.check_finite({"critic_loss": jnp.asarray(0.5), "alpha": 1.0}, 2)  # finite: no error
 
 
 # ----------------------------------------------------------------------------------------

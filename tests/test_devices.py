@@ -1,4 +1,4 @@
-"""Seeds spread over devices (icrl.place_seeds): two forced CPU devices give the same runs as
+"""Seeds spread over devices (runner.place_seeds): two forced CPU devices give the same runs as
 one, to 1e-5, and really hold the parameters on both. Each side runs in its own process,
 since the device count is fixed when JAX starts."""
 import json
@@ -20,7 +20,7 @@ if not hasattr(jax.config, "jax_num_cpu_devices"):
 jax.config.update("jax_num_cpu_devices", int(sys.argv[1]))
 jax.config.update("jax_default_matmul_precision", "highest")   # no TF32 where a GPU would use it
 import numpy as np
-from minicrl import icrl, ppo
+from minicrl import icrl, ppo, runner
 
 small = dict(num_envs=8, unroll_length=8, num_epochs=20, eval_envs=8, eval_every=10, verbose=False)
 out = {"devices": len(jax.local_devices())}
@@ -36,7 +36,7 @@ out["icrl smax:tiny 4"] = {
     "placed_on": sorted({len(x.sharding.device_set) for x in leaves})}
 params, _ = ppo.train_seeds(ppo.Config(env="grid:switches", **{**small, "num_epochs": 1}), keys[:2])
 out["ppo placed_on"] = sorted({len(x.sharding.device_set) for x in jax.tree.leaves(params)})
-icrl.place_seeds(jax.random.split(jax.random.PRNGKey(3), 3))   # 3 seeds on 2 devices: falls back
+runner.place_seeds(jax.random.split(jax.random.PRNGKey(3), 3))   # 3 seeds on 2 devices: falls back
 print(json.dumps(out))
 '''
 

@@ -67,14 +67,14 @@ def steps_text(n):
 
 
 def test_readme_hyperparameters_are_the_presets():
-    from minicrl import icrl
+    from minicrl import icrl, presets
     cells = {}
     for line in (ROOT / "README.md").read_text().splitlines():
         parts = [p.strip() for p in line.strip().strip("|").split("|")]
         if parts[0] in HYPERPARAMETER_CELLS:
             cells[parts[0]] = parts[1:3]
     assert set(cells) == set(HYPERPARAMETER_CELLS), "the README's hyperparameter table lost a row"
-    paper, default = icrl.Config(**icrl.PRESETS["paper"]), icrl.Config()
+    paper, default = icrl.Config(**presets.PAPER), icrl.Config()
     for row, cell in HYPERPARAMETER_CELLS.items():
         # a cell may go on after its value, as "300 (~100 x agents: 3m's 3)" does
         assert cells[row][0].startswith(cell(paper)), f"README {row!r}: paper column should say {cell(paper)!r}"

@@ -58,7 +58,7 @@ def test_metrics_per_epoch():
     _, metrics = train(env="grid:maze", num_epochs=4, min_replay=16, eval_every=2, unroll_length=8)
     assert metrics["epoch"] == [1, 2, 3, 4]
     assert metrics["env_steps"] == [64 * 8 * e for e in (1, 2, 3, 4)]
-    assert all(np.diff(metrics["wall_time"]) > 0)
+    assert all(np.diff(metrics["wall_time"]) >= 0), "a chunk's epochs share its end time"
     assert math.isnan(metrics["critic_loss"][0]) and np.isfinite(metrics["critic_loss"][-1]), \
         "training must wait for min_replay rows, then report losses"
     assert math.isnan(metrics["eval_success"][0]) and not math.isnan(metrics["eval_success"][1])

@@ -10,7 +10,7 @@ from minicrl import icrl
 
 ROOT = pathlib.Path(__file__).parents[1]
 MAP = (ROOT / "docs" / "paper_to_code.md").read_text()
-NAMED = set(re.findall(r"`((?:icrl|ppo|plots|stats)\.\w+)`", MAP)) - {"icrl.py", "ppo.py"}
+NAMED = set(re.findall(r"`((?:icrl|ppo|plots|stats|runner|presets)\.\w+)`", MAP)) - {"icrl.py", "ppo.py"}
 
 # Algorithm 1 of the paper, one key phrase per line (the LaTeX source is in shared/seed/).
 ALGORITHM_1 = [

@@ -18,7 +18,7 @@ import pytest
 from minicrl import icrl, ppo
 from minicrl.envs import ActionSpec, make_env
 from test_continuous import PointReach   # a continuous JAX env (tests/ is on sys.path)
-from test_host_env import HostMaze       # the maze behind a numpy, batched interface
+from minicrl.envs.host import HostEnv    # the maze behind a numpy, batched interface
 
 GAE = jax.jit(ppo.compute_gae, static_argnums=(4, 5))
 TINY = dict(num_envs=8, unroll_length=8, num_minibatches=2, update_epochs=2, eval_envs=8,
@@ -26,10 +26,10 @@ TINY = dict(num_envs=8, unroll_length=8, num_minibatches=2, update_epochs=2, eva
 
 
 @functools.lru_cache(maxsize=None)
-def maze_run():
-    """IPPO's compiled pieces on the maze at the tiny config, shared by tests (compiling is the cost)."""
+def maze_setup():
+    """IPPO's setup on the maze at the tiny config, shared by tests (compiling is the cost)."""
     config = ppo.Config(env="grid:maze", num_epochs=2, **TINY)
-    return ppo.make_run(config, make_env("grid:maze"), "ippo", None), config
+    return ppo.make_setup(config, make_env("grid:maze"), "ippo"), config
 
 
 def gae_loop(rewards, values, dones, last_value, gamma, lam):
@@ -130,9 +130,9 @@ def test_masked_actions_are_never_taken():
         assert bool(jnp.all(jnp.take_along_axis(mask, out.action[:, None], 1))), "a masked action was taken"
         assert bool(jnp.all(jnp.isfinite(out.log_prob)))
     # and in the loop: walls are masked in the maze, and no collected action walks into one
-    run, _ = maze_run()
-    state, runner = run.init(jax.random.PRNGKey(3))
-    _, traj, _, _ = run.collect(state.params, runner, jax.random.PRNGKey(4))
+    setup, _ = maze_setup()
+    carry = ppo.init_run(setup, jax.random.PRNGKey(3))
+    _, traj, _, _ = jax.jit(functools.partial(ppo.collect, setup))(carry.state.params, carry.envs, jax.random.PRNGKey(4))
     assert not bool(traj.mask.all()), "the test needs some masked moves"
     assert bool(jnp.all(jnp.take_along_axis(traj.mask, traj.action[..., None], -1)))
 
@@ -257,12 +257,11 @@ def test_train_seeds_matches_each_seed_alone():
 
 
 def test_host_env_trains_like_the_jax_env():
-    run, config = maze_run()
-    _, host = ppo.make_train(config, HostMaze(make_env("grid:maze")))(jax.random.PRNGKey(0))
-    _, native = ppo.run_epochs(run, jax.random.PRNGKey(0), config)
+    _, config = maze_setup()
+    _, host = ppo.make_train(config, HostEnv(make_env("grid:maze")))(jax.random.PRNGKey(0))
+    _, native = ppo.make_train(config, make_env("grid:maze"))(jax.random.PRNGKey(0))
     for name in ("episodes", "train_success", "policy_loss", "value_loss", "entropy", "eval_success"):
-        np.testing.assert_allclose(host[name], [float(row.get(name, np.nan)) for row in native],
-                                   rtol=1e-4, err_msg=name)
+        np.testing.assert_allclose(host[name], native[name], rtol=1e-4, err_msg=name)
 
 
 def test_continuous_actions_run_through_the_loop():
@@ -290,8 +289,8 @@ class NoGoalReached:
 
 @pytest.mark.parametrize("make, words", [
     (lambda: train("appo"), ["algo", "ippo", "mappo"]),
-    (lambda: train("mappo", env=HostMaze(make_env("grid:maze"))), ["mappo", "world_state"]),
-    (lambda: ppo.train_seeds(ppo.Config(**TINY), jnp.zeros((2, 2), jnp.uint32), env=HostMaze(make_env("grid:maze"))),
+    (lambda: train("mappo", env=HostEnv(make_env("grid:maze"))), ["mappo", "world_state"]),
+    (lambda: ppo.train_seeds(ppo.Config(**TINY), jnp.zeros((2, 2), jnp.uint32), env=HostEnv(make_env("grid:maze"))),
      ["train_seeds", "JAX"]),
     (lambda: train(reward_fn=lambda o, n, d, i: jnp.zeros(o.shape[:2])), ["reward_fn", "(8,)"]),
     (lambda: train(env=NoGoalReached()), ["goal_reached", "reward_fn"]),

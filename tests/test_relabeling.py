@@ -120,13 +120,13 @@ def test_bad_episode_ids_are_named(name, ids):
 
 @pytest.mark.parametrize("name", VARIANTS)
 def test_each_variant_fits_the_loops_slot(name):
-    """make_pieces takes the variant as it is, and update_epoch's call (gamma a Python float,
+    """make_setup takes the variant as it is, and update_epoch's call (gamma a Python float,
     inside jit) works on a real buffer's episode ids. (The whole loop runs with them in
-    tests/test_igcbc.py and notebook 07; a compile per variant here would cost ~10 s each.)"""
+    tests/test_igcbc.py and notebook 07, so here no variant compiles a whole loop.)"""
     from minicrl.envs import make_env
     env, config = make_env("grid:maze"), icrl.Config(env="grid:maze")
     f = relabeling.VARIANTS[name]
-    assert icrl.make_pieces(env, config, relabel=f).relabel is f
+    assert icrl.make_setup(config, env, relabel=f).pieces.relabel is f
     ids = jnp.asarray(np.repeat(np.arange(6), 5)[:, None] * np.ones((1, 3), np.int32) - 1)  # (30, 3)
     future = jax.jit(lambda k, e: f(k, e, config.gamma))(jax.random.PRNGKey(0), ids)
     assert future.shape == ids.shape and np.all(np.asarray(ids)[np.asarray(future), np.arange(3)] == ids)

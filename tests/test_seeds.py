@@ -6,7 +6,7 @@ import jax
 import numpy as np
 import pytest
 
-from minicrl import icrl, stats
+from minicrl import icrl, runner, stats
 from minicrl.envs import make_env
 
 SMALL = dict(env="grid:switches", num_envs=16, unroll_length=8, min_replay=16, updates_per_epoch=4,
@@ -30,12 +30,12 @@ def test_seed_k_of_train_seeds_is_seed_k_alone():
 
 
 def test_train_seeds_errors():
-    from test_host_env import HostMaze
+    from minicrl.envs.host import HostEnv
     config = icrl.Config(num_epochs=1, **{**SMALL, "env": "grid:maze"})
     with pytest.raises(ValueError, match="keys must be"):
         icrl.train_seeds(config, jax.random.PRNGKey(0))
     with pytest.raises(ValueError, match="JAX env"):
-        icrl.train_seeds(config, jax.random.split(jax.random.PRNGKey(0), 2), HostMaze(make_env("grid:maze")))
+        icrl.train_seeds(config, jax.random.split(jax.random.PRNGKey(0), 2), HostEnv(make_env("grid:maze")))
 
 
 def test_time_budget_and_progress_over_seeds(capsys):
@@ -49,14 +49,14 @@ def test_second_evaluation_does_not_recompile():
     env, config = make_env("grid:maze"), icrl.Config(env="grid:maze")
     params = icrl.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_spec, env.goal_dim, config)
     first = icrl.evaluate(params, env, jax.random.PRNGKey(1), config, num_envs=8)
-    compiled = icrl.make_evaluate(env, config, icrl.make_pieces(env, config), 8)
+    compiled = runner.evaluation(env, config, 8, None)         # the cached one: policy unused
     size = compiled._cache_size()
     second = icrl.evaluate(params, env, jax.random.PRNGKey(1), config, num_envs=8)
     assert first == second
-    assert icrl.make_evaluate(env, config, icrl.make_pieces(env, config), 8) is compiled
+    assert runner.evaluation(env, config, 8, None) is compiled
     assert compiled._cache_size() == size == 1, "the second evaluation compiled again"
     icrl.evaluate(params, env, jax.random.PRNGKey(1), config, num_envs=16)   # a new size: its own
-    assert icrl.make_evaluate(env, config, icrl.make_pieces(env, config), 16) is not compiled
+    assert runner.evaluation(env, config, 16, None) is not compiled
 
 
 def test_final_score_is_the_mean_of_the_last_three_evaluations():

@@ -1,6 +1,7 @@
 """SMAX-lite: the world's rules on hand-built states, the env contract, the goal map, and a
 short ICRL run that must beat random play on the tiny scenario."""
 import functools
+from functools import partial
 import types
 
 import jax
@@ -8,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from minicrl import icrl
+from minicrl import icrl, runner
 from minicrl.envs import make_env
 from minicrl.envs.smax import DT, NUM_MOVES, SCENARIOS, UNIT_FEATURES
 
@@ -135,13 +136,13 @@ def attack_head(key, out, mask, config, deterministic=False):
 def test_win_ends_one_step_later_and_its_observation_reaches_the_buffer():
     env = make_env("smax:tiny")                  # a marine against a zergling with 5 health
     state = battle(env, [[10, 16], [13, 16]], health=[45, 5])
-    config = icrl.Config(env="smax:tiny", num_envs=1, unroll_length=3, max_replay=3)
-    pieces = icrl.make_pieces(env, config, head=attack_head)
-    runner = icrl.Runner(jax.tree.map(lambda x: x[None], state), jitted(env).observe(state)[None],
-                         jnp.zeros(1, jnp.int32))
+    config = icrl.Config(env="smax:tiny", num_envs=1, unroll_length=3, min_replay=3, max_replay=3)
+    setup = icrl.make_setup(config, env, head=attack_head)
+    carry = runner.EnvCarry(jax.tree.map(lambda x: x[None], state), jitted(env).observe(state)[None],
+                            jnp.zeros(1, jnp.int32))
     params = icrl.init_params(jax.random.PRNGKey(0), env.obs_dim, env.action_spec, 1, config)
-    rollout = jax.jit(lambda p, r, k: icrl.rollout(icrl.batched(env, 1), p, config, pieces, False, r, k, 3))
-    _, (tr, done, success) = rollout(params, runner, jax.random.PRNGKey(1))
+    rollout = jax.jit(lambda p, c, k: runner.rollout(setup.envs, partial(icrl.env_step, setup, p), c, k, 3))
+    _, (tr, done, success) = rollout(params, carry, jax.random.PRNGKey(1))
     np.testing.assert_array_equal(done[:, 0], [False, True, False])   # won at step 1, ends at 2
     np.testing.assert_array_equal(success[:, 0], [False, True, False])
     goals = np.asarray(tr.goal[:, 0, 0, 0])
@@ -200,15 +201,15 @@ def test_networks_only_view_keeps_the_goal_map_whole():
     75 columns, while m_g still reads the bits and reaches g* exactly at a win."""
     env = make_env("smax:tiny")                  # a marine against a zergling with 5 health
     state = battle(env, [[10, 16], [13, 16]], health=[45, 5])
-    config = icrl.Config(env="smax:tiny", num_envs=1, unroll_length=2, max_replay=2,
+    config = icrl.Config(env="smax:tiny", num_envs=1, unroll_length=2, min_replay=2, max_replay=2,
                          obs_columns=env.columns_without_bits)
-    pieces = icrl.make_pieces(env, config, head=attack_head)
-    runner = icrl.Runner(jax.tree.map(lambda x: x[None], state), jitted(env).observe(state)[None],
-                         jnp.zeros(1, jnp.int32))
+    setup = icrl.make_setup(config, env, head=attack_head)
+    carry = runner.EnvCarry(jax.tree.map(lambda x: x[None], state), jitted(env).observe(state)[None],
+                            jnp.zeros(1, jnp.int32))
     width = env.obs_dim - env.num_enemies
     params = icrl.init_params(jax.random.PRNGKey(0), width, env.action_spec, 1, config)
-    rollout = jax.jit(lambda p, r, k: icrl.rollout(icrl.batched(env, 1), p, config, pieces, False, r, k, 2))
-    _, (tr, done, success) = rollout(params, runner, jax.random.PRNGKey(1))
+    rollout = jax.jit(lambda p, c, k: runner.rollout(setup.envs, partial(icrl.env_step, setup, p), c, k, 2))
+    _, (tr, done, success) = rollout(params, carry, jax.random.PRNGKey(1))
     assert tr.obs.shape[-1] == width, "the buffer keeps only the columns the networks see"
     np.testing.assert_allclose(tr.goal[:, 0, 0, 0], [5 / 35, 0.0], rtol=1e-6)   # the win is stored
     assert float(tr.goal[1, 0, 0, 0]) == float(env.g_star[0]) and bool(success[1, 0])
@@ -228,8 +229,8 @@ def test_icrl_trains_evaluates_and_acts_through_the_view():
     assert np.isfinite(metrics["critic_loss"][-1]) and len(metrics["eval_success"]) == 2
     assert 0.0 <= icrl.evaluate(params, env, jax.random.PRNGKey(1), config, num_envs=4) <= 1.0
     obs, _ = jitted(env).reset(jax.random.PRNGKey(2))
-    out = icrl.act_on_goal(params, jax.random.PRNGKey(3), obs[None], jnp.ones((1, 1, 6), bool),
-                           jnp.zeros(1), config, icrl.discrete_head, True, config.obs_columns)
+    greedy = icrl.make_policy(jnp.zeros(1), config, icrl.discrete_head, deterministic=True)
+    out = greedy(params, jax.random.PRNGKey(3), obs[None], jnp.ones((1, 1, 6), bool))
     assert out.action.shape == (1, 1)
 
 
@@ -242,8 +243,9 @@ def test_ppo_with_the_view_is_ppo_without_the_bits():
     p2, m2 = ppo.make_train(ppo.Config(env="smax:tiny", **common), env=make_env("smax:tiny", dead_bits=False))(
         jax.random.PRNGKey(0))
     assert p1["actor"][0]["w"].shape[0] == make_env("smax:tiny", dead_bits=False).obs_dim + 1
-    jax.tree.map(np.testing.assert_array_equal, p1, p2)
-    assert m1["value_loss"] == m2["value_loss"]
+    # two programs, so equal to rounding: XLA may fuse the view into the first layer
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6), p1, p2)
+    np.testing.assert_allclose(m1["value_loss"], m2["value_loss"], rtol=1e-4)
 
 
 def test_sampling_can_skip_rows_without_a_choice():
@@ -433,8 +435,7 @@ def test_icrl_beats_random_play_on_the_tiny_battle():
                          updates_per_epoch=16, gamma=0.9, hidden=(64, 64), min_replay=16,
                          max_replay=256, eval_every=24, eval_envs=32, verbose=False)
     train = icrl.make_train(config, env=env)           # compiled once, trained from two seeds
-    evaluate = icrl.make_evaluate(env, config, icrl.make_pieces(env, config), 256)
     for seed in (0, 1):
         params, _ = train(jax.random.PRNGKey(seed))
-        win = float(evaluate(params, jax.random.PRNGKey(100 + seed)))
+        win = icrl.evaluate(params, env, jax.random.PRNGKey(100 + seed), config, num_envs=256)
         assert win >= baseline + 0.3, f"seed {seed}: ICRL wins {win:.2f}, random play {baseline:.2f}"

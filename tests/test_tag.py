@@ -195,10 +195,9 @@ def test_one_goal_per_predator_reaches_the_buffer_per_agent():
     every predator the same goal, the minimum."""
     env = make_env("tag:3")
     obs = jnp.asarray(hand_placed(env, SEEN_BY_ALL))                         # (1, N, obs_dim)
-    args = (obs, jnp.zeros((1, 3, 2)), jnp.zeros((1, 3, 0), bool), jnp.zeros(1, jnp.int32),
-            jnp.zeros(1, bool))
-    each = icrl.record(*args, m_g=env.predator_distances)[0].goal
-    team = icrl.record(*args, m_g=env.m_g)[0].goal
+    args = (obs, jnp.zeros((1, 3, 2)), jnp.zeros((1, 3, 0), bool), jnp.zeros(1, jnp.int32))
+    each = icrl.record(*args, m_g=env.predator_distances).goal
+    team = icrl.record(*args, m_g=env.m_g).goal
     assert each.shape == team.shape == (1, 3, 1)
     np.testing.assert_allclose(each[0, :, 0], OWN_DISTANCES, rtol=1e-5)
     np.testing.assert_allclose(team[0, :, 0], [min(OWN_DISTANCES)] * 3, rtol=1e-5)

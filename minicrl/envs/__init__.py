@@ -1,4 +1,4 @@
-"""Environments of the course, all behind one functional interface (SPEC section 3).
+"""Environments of the course, all behind one functional interface.
 
 Every environment declares
     num_agents, obs_dim, action_spec (ActionSpec), goal_dim, g_star (the commanded goal),

@@ -2,7 +2,7 @@
 
 The paper's MPE Tag in its FACMAC variant (Appendix "MPE Tag"): the predators are the agents,
 driven by one shared policy with continuous actions; the prey follows a scripted escape
-heuristic; circular obstacles; everything inside walls. MPE's constants (SPEC section 4):
+heuristic; circular obstacles; everything inside walls. MPE's constants (its simple_tag):
 predator radius 0.075, top speed 1.0, acceleration 3; prey radius 0.05, top speed 1.3,
 acceleration 4; obstacles of radius 0.2; view radius 1.5; one env step = 0.1 s.
 
@@ -43,11 +43,11 @@ reward), "success" (at the step that ends an episode with at least one tag), and
 "mpe_return" (the MPE reward summed over predators: +10 per contact to each predator, so
 10 * N * tags: the team total).
 
-Episodes last exactly `episode_limit` = 50 steps (5 s), as SPEC's prototype. MPE's 26
-steps (2.6 s) let a predator cross the arena about once, too short to corner a prey that
-is 30% faster. Measured on tag:3 (256 episodes): random play 0.04 tags per episode (1% of
-episodes with a tag), the greedy chaser ~10 (67%); a chaser that corners the prey holds
-the contact for many steps, so report the fraction of episodes with a tag beside tags.
+Episodes last exactly `episode_limit` = 50 steps (5 s): MPE's 26 steps (2.6 s) let a
+predator cross the arena about once, too short to corner a prey that is 30% faster. A
+chaser that corners the prey holds the contact for many steps, so report the fraction of
+episodes with a tag beside tags (random play and the greedy chaser: benchmarks/tag.py,
+benchmarks/results/tag.json).
 """
 from __future__ import annotations
 

@@ -312,7 +312,6 @@ def train_params(env, seed, config=None, **pieces):
     Only these cross to the checking child, which evaluates them (success_rate)."""
     import jax
     from minicrl import icrl
-    jax.clear_caches()   # the oracle's jitted helpers must trace the graded function anew
     params, _ = icrl.make_train(config or tiny_config(), env, **pieces)(jax.random.PRNGKey(seed))
     return params
 
@@ -322,17 +321,12 @@ def success_rate(env, params, config=None, g_star=None, deterministic=True, seed
     the first episode of config.eval_envs envs, the actor commanded g_star (default env.g_star)."""
     import jax
     import jax.numpy as jnp
-    from minicrl import icrl
-    from minicrl.envs import batched
+    from minicrl import icrl, runner
     config = config or tiny_config()
-    g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
-    # the achieved goal is not needed to act or to score (the env's info says success)
-    pieces = icrl.make_pieces(env, config, g_star=g_star, m_g=lambda obs: jnp.zeros(g_star.shape))
-    rollout = jax.jit(functools.partial(icrl.rollout_from_reset, batched(env, config.eval_envs), config,
-                                        pieces, deterministic, length=env.episode_limit))
-    _, done, success = rollout(jax.tree.map(jnp.asarray, params), jax.random.PRNGKey(10_000 + seed))
-    first_episode = (jnp.cumsum(done, axis=0) - done) == 0
-    return float(jnp.mean(jnp.any(success & done & first_episode, axis=0)))
+    policy = icrl.make_policy(env.g_star if g_star is None else g_star, config,
+                              icrl.default_head(env.action_spec), deterministic=deterministic)
+    rate = jax.jit(runner.evaluate_on(env, config.eval_envs, policy))
+    return float(rate(jax.tree.map(jnp.asarray, params), jax.random.PRNGKey(10_000 + seed)))
 
 
 def jitted(fn, *args, static=()):
