@@ -92,6 +92,16 @@ def headline(fig, title):
         fig.subplots_adjust(top=0.9 - 0.035 * len(lines))   # room for it and the frame's title
 
 
+def animate(fig, frame, frames, path, fps):
+    """frame(i) drawn `frames` times at `fps` frames per second; `path` saves a GIF. The figure
+    is closed, so a notebook shows the animation only through its to_jshtml()."""
+    anim = animation.FuncAnimation(fig, frame, frames=frames, interval=1000 / fps, blit=False)
+    if path is not None:
+        anim.save(path, writer=animation.PillowWriter(fps=max(1, round(fps))))
+    plt.close(fig)
+    return anim
+
+
 def animate_grid(env, positions, episode, path=None, fps=4, title=None):
     """A GIF of agents (coloured dots) moving through walls (grey) to targets (stars).
     positions: (L, N, 2) cells; episode: (L,) the episode of each frame."""
@@ -110,11 +120,7 @@ def animate_grid(env, positions, episode, path=None, fps=4, title=None):
         ax.set_title(f"episode {episode[i] + 1}, step {i - starts[i]}")
         return (dots,)
 
-    anim = animation.FuncAnimation(fig, frame, frames=len(positions), interval=1000 // fps, blit=False)
-    if path is not None:
-        anim.save(path, writer=animation.PillowWriter(fps=fps))
-    plt.close(fig)
-    return anim
+    return animate(fig, frame, len(positions), path, fps)
 
 
 def tag_states(env, policy, key, steps=None):
@@ -148,11 +154,7 @@ def animate_tag(env, states, path=None, fps=10, max_frames=100, size=200, title=
         ax.set_title(f"step {int(shown[i].t[0])}, tags this episode {int(shown[i].episode_tags[0])}", fontsize=9)
         return (image,)
 
-    anim = animation.FuncAnimation(fig, frame, frames=len(shown), interval=1000 * every // fps, blit=False)
-    if path is not None:
-        anim.save(path, writer=animation.PillowWriter(fps=max(1, fps // every)))
-    plt.close(fig)
-    return anim
+    return animate(fig, frame, len(shown), path, fps / every)
 
 
 # ---- SMAX-lite battles ----------------------------------------------------------------------
@@ -192,8 +194,4 @@ def animate_battle(env, states, path=None, fps=4, max_frames=120, title=None):
                                     f"{alive[N:].sum()} enemies alive")
         return ()
 
-    anim = animation.FuncAnimation(fig, frame, frames=frames, interval=1000 // fps, blit=False)
-    if path is not None:
-        anim.save(path, writer=animation.PillowWriter(fps=fps))
-    plt.close(fig)
-    return anim
+    return animate(fig, frame, frames, path, fps)

@@ -237,10 +237,10 @@ def head(env):
 
 class Setup(NamedTuple):
     """What one run wires together, built once (make_setup)."""
+    algo: str              # "ippo" or "mappo": what the critic sees
     config: Config
     env: Any
     envs: BatchedEnv       # config.num_envs copies of env, batched
-    algo: str              # "ippo" or "mappo": what the critic sees
     reward_fn: Callable    # (obs, next_obs, done, info) -> (E,); next_obs at a done step is a reset's
     g_star: jax.Array      # (goal_dim,) the commanded goal
     policy: Callable       # (params, key, obs, mask) -> ActorOut: the stochastic actor on g*
@@ -262,7 +262,7 @@ def make_setup(config: Config, env=None, algo="ippo", reward_fn=None) -> Setup:
     critic_dim = obs_dim if algo == "ippo" else np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
     g_star = jnp.asarray(env.g_star, jnp.float32)
     update = jax.jit(partial(update_epoch, config=config, g_star=g_star, kind=env.action_spec.kind))
-    return Setup(config, env, envs, algo, reward_fn or goal_reward, g_star,
+    return Setup(algo, config, env, envs, reward_fn or goal_reward, g_star,
                  icrl.make_policy(g_star, config, head(env)), critic_dim, update)
 
 
