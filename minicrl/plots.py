@@ -12,6 +12,7 @@ import numpy as np
 from matplotlib import animation, ticker
 
 from minicrl import icrl, runner
+from minicrl.envs import BatchedEnv
 
 STEPS = ticker.EngFormatter(sep="")   # step counts as 40k, 1.5M: six-digit ticks run together
 
@@ -163,6 +164,15 @@ def random_valid(params, key, obs, mask):
     return icrl.ActorOut(jax.random.categorical(key, jnp.where(mask, 0.0, -jnp.inf)), None, None)
 
 
+def one_env(env):
+    """A JAX env as a batch of one whose keys pass through unsplit, so that a rollout from
+    reset replays env.reset(key) itself, as a demo's GIF promises."""
+    add, first = (lambda tree: jax.tree.map(lambda x: x[None], tree)), (lambda tree: jax.tree.map(lambda x: x[0], tree))
+    return BatchedEnv(reset=lambda key: add(env.reset(key)),
+                      step=lambda key, state, action: add(env.step(key, first(state), action[0])),
+                      action_mask=lambda state: env.action_mask(first(state))[None])
+
+
 def battle_states(env, key, params=None, config=icrl.Config()):
     """The env states of one SMAX-lite episode from reset, up to its last step: the
     deterministic actor commanded g* where params are given, else random valid actions.
@@ -171,8 +181,7 @@ def battle_states(env, key, params=None, config=icrl.Config()):
     policy = random_valid if params is None else \
         icrl.make_policy(env.g_star, config, icrl.default_head(env.action_spec), deterministic=True)
     keep = lambda carry, out, mask, done, info: (jax.tree.map(lambda x: x[0], carry.env_state), done[0])
-    run = jax.jit(lambda params, key: runner.from_reset(icrl.batched(env, 1), policy, params, key,
-                                                        env.episode_limit, keep))
+    run = jax.jit(lambda params, key: runner.from_reset(one_env(env), policy, params, key, env.episode_limit, keep))
     states, done = jax.tree.map(np.asarray, run(params, key))
     length = int(np.argmax(done)) + 1 if done.any() else len(done)
     return jax.tree.map(lambda x: x[:length], states)

@@ -271,6 +271,9 @@ class Chunk(NamedTuple):
     slots: int       # the most epochs a chunk holds (eval_every): the compiled scan's length
 
 
+COLLECTED = ("episodes", "train_success")   # counts, not losses: no episode ended makes a nan
+
+
 class Log:
     """One train() call's clock and metrics. Rows hold () or (S,) arrays per epoch; a chunk's
     epochs share its end time as wall_time."""
@@ -303,7 +306,7 @@ class Log:
         for i in range(chunk.length):
             epoch = chunk.first + i
             row = {k: v[..., i] for k, v in rows.items()}
-            check_finite({k: v for k, v in row.items() if k not in ("episodes", "train_success")}, epoch)
+            check_finite({k: v for k, v in row.items() if k not in COLLECTED}, epoch)
             if eval_success is not None and i == chunk.length - 1:
                 row["eval_success"] = np.asarray(eval_success)
             steps = epoch * self.config.num_envs * self.config.unroll_length

@@ -67,13 +67,26 @@ def test_metrics_per_epoch():
 
 
 def test_nan_loss_is_named():
-    config = icrl.Config(env="grid:maze", num_epochs=3, min_replay=16, verbose=False)
+    """The first update (epoch 2: one warm-up epoch fills min_replay) is inside a chunk of
+    epochs 2-5; the error names it, not the chunk's end."""
+    config = icrl.Config(env="grid:maze", num_epochs=5, min_replay=32, eval_every=5, verbose=False)
     nan_loss = lambda logits, kind, penalty: jax.numpy.nan * logits.sum()
-    with pytest.raises(FloatingPointError, match="critic_loss"):
+    with pytest.raises(FloatingPointError, match="critic_loss") as error:
         icrl.make_train(config, loss_fn=nan_loss)(jax.random.PRNGKey(0))
+    assert "at epoch 2:" in str(error.value), str(error.value)
 
 
 def test_time_budget_stops_after_an_evaluated_epoch():
     _, metrics = train(env="grid:maze", num_epochs=1000, max_seconds=0.0, eval_every=50)
-    assert metrics["epoch"] == [1], "a spent time budget ends training after the current epoch"
+    assert metrics["epoch"] == [1], "a spent time budget ends training after the current chunk"
     assert not math.isnan(metrics["eval_success"][-1]), "the last epoch is always evaluated"
+
+
+def test_time_budget_is_checked_between_chunks():
+    """No warm-up (min_replay = unroll_length), so the first chunk is eval_every = 4 epochs:
+    a spent budget overshoots by that chunk, never by more."""
+    _, metrics = train(env="grid:maze", num_epochs=1000, max_seconds=0.0, eval_every=4, min_replay=16,
+                       unroll_length=16)
+    assert metrics["epoch"] == [1, 2, 3, 4]
+    assert len(set(metrics["wall_time"])) == 1, "a chunk's epochs share its end time"
+    assert np.isnan(metrics["eval_success"][:3]).all() and not math.isnan(metrics["eval_success"][-1])
