@@ -110,12 +110,12 @@ def one_epoch_memory(donate):
     config = preset("paper", updates_per_epoch=2)   # a lax.scan's memory does not grow with its length
     run = icrl.make_run(config)
     carry = run.init(jax.random.PRNGKey(0))
-    for chunk in (runner.Chunk(1, 1, True, False), runner.Chunk(2, 1, False, False)):   # collect; collect, update
+    for chunk in (runner.Chunk(1, 1, True, False, 1), runner.Chunk(2, 1, False, False, 1)):  # collect; collect, update
         if donate:
             carry, _ = run.epochs(carry, chunk)
         else:
             epoch = run.learner.warm_up if chunk.warm_up else run.learner.epoch
-            carry, _ = jax.jit(partial(runner.scan_epochs, epoch, 1))(carry)
+            carry, _ = jax.jit(partial(runner.scan_epochs, epoch, 1))(carry, 1)
     jax.block_until_ready(carry)
     print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)   # KB on Linux
 

@@ -32,8 +32,8 @@ def bare_epoch_seconds(config, num_seeds, epochs):
     carry = run.init(runner.place_seeds(jax.random.split(jax.random.PRNGKey(0), num_seeds)))
     warm = run.learner.warm_up_epochs
     if warm:
-        carry, _ = run.epochs(carry, runner.Chunk(1, warm, True, False))
-    chunk = runner.Chunk(warm + 1, CHUNK, False, True)
+        carry, _ = run.epochs(carry, runner.Chunk(1, warm, True, False, CHUNK))
+    chunk = runner.Chunk(warm + 1, CHUNK, False, True, CHUNK)
     carry, _ = run.epochs(carry, chunk)                     # compile both
     jax.block_until_ready(run.evaluate(carry))
     repeats = max(1, epochs // CHUNK - 2)
