@@ -15,6 +15,11 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, monkeypatch):
+    run_notebook(path, path.parent, monkeypatch)
+
+
+def run_notebook(path, folder, monkeypatch):
+    """Execute a notebook in fast mode with `folder` as its working folder."""
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     # The kernel imports this checkout's minicrl, whatever else is installed.
@@ -27,7 +32,7 @@ def test_notebook_runs(path, monkeypatch):
         monkeypatch.setenv(name, value)
     notebook = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
-                                     resources={"metadata": {"path": str(path.parent)}})
+                                     resources={"metadata": {"path": str(folder)}})
     client.execute()
 
 
@@ -47,3 +52,9 @@ def test_notebook_code_fits_a_laptop_window(path):
             for line in "".join(c["source"]).splitlines() if len(line) > limit]
     assert not long, (f"{path.name}: code lines longer than {limit} characters, as (cell, length): {long}; "
                       "reflow them to fit a laptop-width JupyterLab cell")
+
+
+def test_a_results_reading_notebook_runs_from_the_repository_root(monkeypatch):
+    """Lessons find benchmarks/results/ through minicrl.results_file, never '../': notebook 06
+    reads smax.json and the cause study's files, here with the repository root as its folder."""
+    run_notebook(ROOT / "notebooks" / "06_smax_lite.ipynb", ROOT, monkeypatch)
