@@ -14,7 +14,7 @@ Conventions of the oracle (minicrl/icrl.py), which the grader compares you with:
     finite where a distance is exactly 0.
   * forward  = -mean_i log softmax_j(F[i, :])[i]   (each row picks its goal)
     backward = -mean_i log softmax_j(F[:, i])[i]   (each column picks its (o, a))
-    symmetric = forward + backward                  (the paper's Eq. 2)
+    symmetric = forward + backward                  (the paper's Eq. 7)
   * the penalty is c * mean_i (logsumexp_j F[i, j])^2, over ROWS, added for every kind;
     c = logsumexp_penalty.
   * means over the batch, not sums.

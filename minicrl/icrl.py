@@ -152,13 +152,13 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
 
     forward   -mean_i log softmax_j F[i, j] at j = i   (which goal belongs to (o_i, a_i)?)
     backward  -mean_i log softmax_j F[j, i] at j = i   (which (o, a) reached goal g_i?)
-    symmetric forward + backward                       (the paper's Eq. 2)
+    symmetric forward + backward                       (the paper's Eq. 7)
     plus      logsumexp_penalty * mean_i (logsumexp_j F[i, j])^2
 
     At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c: the discounted occupancy over
     the goals' marginal p(g) in the data, plus a constant that the forward term leaves free
     per row (c(o, a)) and the symmetric loss leaves free overall. Without a penalty it
-    drifts; the penalty pins each row's logsumexp near 0 (so c ~ -log B). The paper's Eq. 2
+    drifts; the penalty pins each row's logsumexp near 0 (so c ~ -log B). The paper's Eq. 7
     writes the penalty as the plain sum of the row and column logsumexps with coefficient
     0.01, its hyperparameter table says 0.1, and its code (like JaxGCRL) squares the row
     logsumexp with 0.1. We follow the code (squared, row only, 0.1): a plain logsumexp penalty would be

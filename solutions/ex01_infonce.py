@@ -1,4 +1,4 @@
-"""Exercise 01, answered: the critic's energy and the InfoNCE loss (the paper's Section 4, Eq. 2).
+"""Exercise 01, answered: the critic's energy and the InfoNCE loss (the paper's Section 4, Eq. 7).
 
 The critic scores every pair in a batch at once: row i of the energy matrix F holds how well
 (o_i, a_i) matches each goal g_j, and the diagonal holds the true pairs (goal j = i is the
@@ -27,7 +27,7 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     """InfoNCE from an energy matrix logits = F: (B, B) -> scalar. Positives on the diagonal.
 
     kind "forward" (each row classifies goals), "backward" (each column classifies (o, a)
-    pairs) or "symmetric" (their sum, the paper's Eq. 2); the penalty c * mean_i
+    pairs) or "symmetric" (their sum, the paper's Eq. 7); the penalty c * mean_i
     (logsumexp_j F[i, j])^2 is added for every kind.
     """
     if logits.ndim != 2 or logits.shape[0] != logits.shape[1]:

@@ -31,7 +31,7 @@ MUTANTS = [
     Mutant("infonce: penalty on the columns' logsumexp", "ex01_infonce", "infonce_loss",
            "row_logsumexp = jax.nn.logsumexp(logits, axis=1)", "row_logsumexp = jax.nn.logsumexp(logits, axis=0)",
            subtle=True),
-    Mutant("infonce: penalty not squared (the paper's Eq. 2 form)", "ex01_infonce", "infonce_loss",
+    Mutant("infonce: penalty not squared (the paper's Eq. 7 form)", "ex01_infonce", "infonce_loss",
            "jnp.mean(row_logsumexp**2)", "jnp.mean(row_logsumexp)", subtle=True),
     Mutant("relabel: Delta >= 0 instead of Delta >= 1", "ex02_relabeling", "sample_future_indices",
            "delta = jnp.clip(k, 1, jnp.maximum(steps_left, 1))",
