@@ -555,7 +555,7 @@ def read_records(path):
 # test, one learning check, and one child's start-up (Python, pytest, JAX) or the time between
 # its tests may take.
 TEST_LIMIT, LEARNING_LIMIT, STARTUP_LIMIT = 30.0, 120.0, 60.0
-CHILD_PEAK_MB = 650        # a child's peak RSS, measured on the learning checks (README)
+CHILD_PEAK_MB = 650        # a child's peak RSS, measured on the learning checks (tests/grading/README.md)
 
 
 class Child(subprocess.Popen):
