@@ -1,9 +1,8 @@
 """Independent Contrastive RL (ICRL), in one file you can read top to bottom.
 
-The method is Section 4 and Algorithm 1 of "Self-Supervised Goal-Reaching Results in
-Multi-Agent Cooperation and Exploration"; hyperparameters are its Appendix B, discrete
-actions its Appendix C. No reward is used anywhere. The pieces, in the order of the
-algorithm box:
+The method is Section 4 and Algorithm 1 of "Self-Supervised Goal-Reaching Results in Multi-Agent
+Cooperation and Exploration"; hyperparameters are its Appendix B, discrete actions its Appendix C.
+No reward is used anywhere. The pieces, in the order of the algorithm box:
 
     1. networks    init_mlp, mlp                LayerNorm + swish MLPs as plain functions
     2. critic      phi, psi, energy, critic_f    f(o, a, g) = -||phi(o, a) - psi(g)||_2
@@ -14,11 +13,9 @@ algorithm box:
     7. buffer      init_buffer, add_to_buffer, sample_batch
     8. the loop    record, collect, update_epoch, epoch, make_train -> train(key), train_seeds
 
-The machinery around the loop (seeds, host envs, the time budget, the progress line, the
-metrics, saving) is minicrl/runner.py; the settings of each env are minicrl/presets.py.
-
-Shapes: B = batch, d = representation size, T = time, C = columns (env x agent),
-E = environments, N = agents per environment.
+The machinery around the loop (seeds, host envs, the time budget, the progress line, metrics,
+saving) is minicrl/runner.py; each env's settings are minicrl/presets.py. Shapes: B = batch,
+d = representation size, T = time, C = columns (env x agent), E = envs, N = agents per env.
 """
 from __future__ import annotations
 
@@ -40,9 +37,8 @@ from minicrl.runner import load, save  # noqa: F401  re-exported: icrl.save(path
 
 @dataclasses.dataclass(frozen=True)
 class Config(runner.RunConfig):
-    """ICRL's settings, after the run's (runner.RunConfig: env, seed, num_envs, unroll_length,
-    num_epochs, hidden, obs_columns, eval_envs, eval_every, max_seconds, verbose). The defaults
-    learn a grid task in about a minute on a CPU."""
+    """ICRL's settings, after the run's (runner.RunConfig: env, seed, num_envs, unroll_length, num_epochs,
+    hidden, obs_columns, eval_envs, eval_every, max_seconds, verbose). The defaults learn a grid task."""
     updates_per_epoch: int = 16     # gradient steps per epoch, after each collection
     batch_size: int = 256           # positive pairs per InfoNCE batch (the paper: 256)
     gamma: float = 0.9              # discount of the occupancy the critic learns (paper: 0.99)
@@ -155,14 +151,13 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     symmetric forward + backward                       (the paper's Eq. 7)
     plus      logsumexp_penalty * mean_i (logsumexp_j F[i, j])^2
 
-    At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c: the discounted occupancy over
-    the goals' marginal p(g) in the data, plus a constant that the forward term leaves free
-    per row (c(o, a)) and the symmetric loss leaves free overall. Without a penalty it
-    drifts; the penalty pins each row's logsumexp near 0 (so c ~ -log B). The paper's Eq. 7
-    writes the penalty as the plain sum of the row and column logsumexps with coefficient
-    0.01, its hyperparameter table says 0.1, and its code (like JaxGCRL) squares the row
-    logsumexp with 0.1. We follow the code (squared, row only, 0.1): a plain logsumexp penalty would be
-    unbounded below. Means, not sums, so a learning rate carries over between batch sizes.
+    At the optimum f(o, a, g) = log M(g | o, a) / p(g) + c: the discounted occupancy over the
+    goals' marginal p(g) in the data, plus a constant that the forward term leaves free per row
+    (c(o, a)) and the symmetric loss overall. The penalty pins each row's logsumexp near 0 (so
+    c ~ -log B). The paper's Eq. 7 adds the row and column logsumexps with coefficient 0.01, its
+    hyperparameter table says 0.1, its code (like JaxGCRL) squares the row logsumexp with 0.1: we
+    follow the code, since a plain logsumexp is unbounded below. Means, not sums, so a learning
+    rate carries over between batch sizes.
     """
     if logits.ndim != 2 or logits.shape[0] != logits.shape[1]:
         raise ValueError(f"infonce_loss expects a square (B, B) logits matrix, got shape {logits.shape}")
@@ -295,8 +290,6 @@ def make_policy(g_star, config: Config, head, deterministic=False):
 
 
 # ---- 6. Losses and one gradient step ---------------------------------------------------
-# (actor, alpha and critic on one minibatch, all from the same parameters: the critic's loss
-# depends on neither the actor nor alpha, so this is the same as updating one after another)
 class Batch(NamedTuple):
     obs: jax.Array     # (B, obs_dim)     o_t of one agent
     action: jax.Array  # (B, action_dim)  the (soft) action that agent took, as stored
@@ -348,7 +341,8 @@ class TrainState(NamedTuple):
 
 
 def update_step(state: TrainState, batch: Batch, key, config: Config, pieces: Pieces):
-    """One gradient step of actor, alpha and critic, all from the same parameters and batch."""
+    """One gradient step of actor, alpha and critic, all from the same parameters and batch: the critic's
+    loss depends on neither the actor nor alpha, so this is the same as updating one after another."""
     params = state.params
     (a_loss, entropy), g_actor = jax.value_and_grad(pieces.actor_loss, has_aux=True)(
         params["actor"], params, key, batch, config, pieces.head)
@@ -386,9 +380,9 @@ def init_buffer(max_size, example: Transition):
 def add_to_buffer(buffer: Buffer, chunk: Transition):
     """Append a rollout chunk with leaves (U, C, ...), dropping the U oldest rows (FIFO).
 
-    Keeping rows in time order lets relabeling walk forward in time without wrap-around.
-    The rows move up one at a time, in place: the runner donates the buffer to each chunk, so no
-    second buffer-sized array is made (a concatenate needs one: 1.3 GB at the paper's scale).
+    Rows in time order let relabeling walk forward without wrap-around. They move up one at a time,
+    in place: the runner donates the buffer, so no second buffer-sized array is made (as a
+    concatenate would: 1.3 GB at the paper's scale).
     """
     U, max_size = chunk.episode_id.shape[0], buffer.data.episode_id.shape[0]
 
@@ -424,14 +418,12 @@ def sample_batch(key, buffer: Buffer, future, batch_size, rows="all"):
 SAMPLERS = {"all": sample_batch, "choice": partial(sample_batch, rows="choice")}  # Config.sample_rows
 
 
-
 # ---- 8. The loop (Algorithm 1): act on g*, store, relabel, update; evaluate every eval_every ----
 def record(obs, critic_action, mask, episode_id, m_g, columns=None):
-    """One env step of N agents as N buffer rows: each agent's own observation (the `columns`
-    the networks see), soft action and mask, and in every row the team's one achieved goal
-    m_g(o^{1:N}), read from the whole observation (a per-agent goal map, returning (N,
-    goal_dim), keeps each agent's own). obs: (E, N, obs_dim), critic_action: (E, N, action_dim),
-    mask: (E, N, n), episode_id: (E,) -> Transition with leaves (E, N, ...)."""
+    """One env step of N agents as N buffer rows: each agent's own observation (the `columns` the
+    networks see), soft action and mask, and in every row the team's one achieved goal m_g(o^{1:N})
+    of the whole observation (a per-agent m_g, returning (N, goal_dim), keeps each agent's own).
+    obs: (E, N, obs_dim), critic_action: (E, N, action_dim), mask: (E, N, n), episode_id: (E,)."""
     E, N = obs.shape[:2]
     achieved = jax.vmap(m_g)(obs)                                      # (E, [N,] goal_dim)
     achieved = achieved if achieved.ndim == 3 else achieved[:, None]   # a collective goal...
@@ -545,9 +537,6 @@ def epoch(setup: Setup, carry: Carry, update=True):
     return Carry(state, envs, buffer, key, k_eval), row
 
 
-PROGRESS = "critic {critic_loss:.2f} acc {critic_accuracy:.2f} | entropy {entropy:.2f} α {alpha:.3f}"
-
-
 def make_train(config: Config, env=None, **overrides):
     """Wire an environment and the pieces into train(key) -> (params, metrics).
 
@@ -560,12 +549,12 @@ def make_train(config: Config, env=None, **overrides):
 def make_run(config: Config, env=None, **overrides) -> runner.Run:
     """ICRL's per-seed functions for the runner, which compiles them on first use."""
     setup = make_setup(config, env, **overrides)
-    learner = runner.Learner(init=partial(init_run, setup), warm_up=partial(epoch, setup, update=False),
-                             epoch=partial(epoch, setup), evaluate=runner.evaluate_on(
-                                 setup.env, config.eval_envs, greedy_policy(setup.env, config, setup.pieces.head, setup.g_star)),
-                             warm_up_epochs=math.ceil(config.min_replay / config.unroll_length) - 1,
-                             progress=PROGRESS, is_jax=setup.env.is_jax)
-    return runner.Run(learner)
+    greedy = make_policy(setup.g_star, config, setup.pieces.head, deterministic=True)
+    return runner.Run(runner.Learner(
+        init=partial(init_run, setup), warm_up=partial(epoch, setup, update=False), epoch=partial(epoch, setup),
+        evaluate=runner.evaluate_on(setup.env, config.eval_envs, greedy),
+        warm_up_epochs=math.ceil(config.min_replay / config.unroll_length) - 1, is_jax=setup.env.is_jax,
+        progress="critic {critic_loss:.2f} acc {critic_accuracy:.2f} | entropy {entropy:.2f} α {alpha:.3f}"))
 
 
 def train(run: runner.Run, config, key):
@@ -580,26 +569,19 @@ def train(run: runner.Run, config, key):
 
 
 def train_seeds(config: Config, keys, env=None, **overrides):
-    """Train one seed per key, keys (S, 2), at once (JAX envs): the loop vmapped over a seed
-    axis, spread over the local devices (runner.place_seeds). Seed k computes what
-    make_train(config, env, ...)(keys[k]) computes. -> params with a leading seed axis, and
-    metrics {name: (S, epochs) array}."""
+    """One seed per key, keys (S, 2), at once (JAX envs): vmapped over a seed axis on the local devices.
+    Seed k computes make_train(config, env, ...)(keys[k]). -> params (S, ...), metrics {name: (S, epochs)}."""
     return make_train(config, env, **overrides)(runner.place_seeds(keys))
-
-
-def greedy_policy(env, config: Config, head=None, g_star=None):
-    """The deterministic actor for evaluation: on g* (env's unless given), with ICRL's head unless given."""
-    head = head or default_head(env.action_spec)
-    return make_policy(env.g_star if g_star is None else g_star, config, head, deterministic=True)
 
 
 def evaluate(params, env, key, config: Config = Config(), num_envs=None):
     """Deterministic success rate on g*, e.g. evaluate(params, env, key); compiled once per (env, config, num_envs)."""
-    return float(runner.evaluation(env, config, num_envs or config.eval_envs, greedy_policy(env, config))(params, key))
+    greedy = make_policy(env.g_star, config, default_head(env.action_spec), deterministic=True)
+    return float(runner.evaluation(env, config, num_envs or config.eval_envs, greedy)(params, key))
 
 
 def policy(params, env, config: Config, head=None):
-    """The greedy actor on g* as (key, obs (E, N, obs_dim)) -> numpy actions, for a host env stepped from
-    Python without action masks: tag.evaluate_policy(env, icrl.policy(params, env, config), key).
-    head: ICRL's unless given (PPO's: ppo.head(env))."""
-    return partial(runner.numpy_actions, greedy_policy(env, config, head), params)
+    """The greedy actor on g* as (key, obs (E, N, obs_dim)) -> numpy actions, for a host env stepped without
+    masks: tag.evaluate_policy(env, icrl.policy(params, env, config), key). head: ICRL's unless given."""
+    greedy = make_policy(env.g_star, config, head or default_head(env.action_spec), deterministic=True)
+    return partial(runner.numpy_actions, greedy, params)
