@@ -30,8 +30,10 @@ def energy(phi, psi):
     phi and psi are arrays (the outputs of icrl.phi and icrl.psi), not functions.
     """
     raise NotImplementedError(
-        "energy: compute the (B, K) squared distances as |phi_i|^2 + |psi_j|^2 - 2 phi_i.psi_j "
-        "(one matrix product phi @ psi.T), clamp at 0, then return -sqrt(sq + 1e-6)")
+        "energy: write the (B, K) squared distances from the expansion |a|^2 + |b|^2 - 2 a.b, "
+        "with the cross terms as one matrix product and never a (B, K, d) difference, then clamp "
+        "them at 0 and return minus their square root as the docstring says. Hints: notebook "
+        "ex01_infonce.ipynb, part 1")
 
 
 def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
@@ -41,6 +43,7 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     Returns the loss of that kind + logsumexp_penalty * mean_i (logsumexp_j logits[i, j])^2.
     """
     raise NotImplementedError(
-        "infonce_loss: jax.nn.log_softmax(logits, axis=1) classifies goals per row (forward), "
-        "axis=0 classifies (o, a) per column (backward); take minus the mean of the diagonal, "
-        "then add the penalty on the ROW logsumexps (jax.nn.logsumexp(logits, axis=1))")
+        "infonce_loss: read each row as classifying its goal among the batch's goals (forward) "
+        "and each column as classifying its (o, a) among the batch's pairs (backward); the loss "
+        "is minus the mean log-probability of the diagonal, plus the penalty on the rows' "
+        "logsumexps. Hints: notebook ex01_infonce.ipynb, part 2")

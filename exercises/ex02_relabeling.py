@@ -34,10 +34,9 @@ def sample_future_indices(key, episode_id, gamma):
     gamma: a float in (0, 1). t' = t + Delta inside t's episode, t' = t where none is left.
     """
     raise NotImplementedError(
-        "sample_future_indices: first find, for every (t, c), the last step of t's episode "
-        "(the next row has another id, or t = T - 1); L = last - t. Then draw Delta in 1..L "
-        "with P(Delta = k) ~ gamma^(k-1), e.g. by inverting the truncated CDF "
-        "(1 - gamma^k) / (1 - gamma^L) at a uniform u; use jnp.where for L = 0")
+        "sample_future_indices: find, for every step, how many steps L are left in its episode, "
+        "then draw its offset from 1 .. L with the geometric law truncated at L, and let a step "
+        "with nothing left point at itself. Hints: notebook ex02_relabeling.ipynb, part 1")
 
 
 def sample_batch(key, buffer, future, batch_size):
@@ -49,6 +48,6 @@ def sample_batch(key, buffer, future, batch_size):
     (t, c), and goal (batch_size, goal_dim) taken at (future[t, c], c).
     """
     raise NotImplementedError(
-        "sample_batch: draw t in [T - buffer.size, T) and c in [0, C) with jax.random.randint, "
-        "index buffer.data.obs[t, c] (and action, mask), and the goal at "
-        "buffer.data.goal[future[t, c], c]")
+        "sample_batch: draw batch_size cells uniformly among the filled rows and all columns, "
+        "take the observation, action and mask at each cell and the goal at that cell's future "
+        "row in the same column. Hints: notebook ex02_relabeling.ipynb, part 2")

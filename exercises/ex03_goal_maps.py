@@ -46,30 +46,32 @@ from minicrl.envs.tag import UNSEEN_DISTANCE
 def make_rendezvous_goal(env):
     """grid:rendezvous -> (m_g, g_star). m_g: joint obs (2, obs_dim) -> (goal_dim,); g_star: (goal_dim,)."""
     raise NotImplementedError(
-        "make_rendezvous_goal: read each agent's (row, column) from its own one-hot cell "
-        "obs[i, :env.num_cells]; a goal that says where agent 1 stands relative to agent 0 "
-        "meets g* = 0 exactly when they share a cell, and has many distinct values")
+        "make_rendezvous_goal: design a goal, computed from the joint observation, that equals "
+        "your g* exactly when the two agents share a cell (any cell, and never otherwise) and "
+        "takes many distinct values, so that relabeled goals teach the critic something. Hints: "
+        "notebook ex03_goal_maps.ipynb, part 1")
 
 
 def make_switch_goal(env):
     """grid:switches -> (m_g, g_star). m_g: joint obs (N, obs_dim) -> (num_targets,); g_star: ones."""
     raise NotImplementedError(
-        "make_switch_goal: sum the agents' own one-hot cells obs[:, :env.num_cells] over agents, "
-        "pick the target cells env.cell_index(env.targets), and turn 'at least one agent' into 1.0")
+        "make_switch_goal: for each switch, read from the agents' own cells whether at least one "
+        "agent stands on it, as 1.0 or 0.0; the commanded goal is every switch held. Hints: "
+        "notebook ex03_goal_maps.ipynb, part 2")
 
 
 def tag_goal(obs):
     """Tag's m_g. obs: joint observation (N, obs_dim) of the N predators -> (1,) float; g* = 0."""
     raise NotImplementedError(
-        "tag_goal: the prey's block starts at p = 4 + 3 * (obs.shape[0] - 1); take each predator's "
-        "distance jnp.linalg.norm(obs[:, p:p + 2], axis=-1) where its seen bit obs[:, p + 4] is 1, "
-        "UNSEEN_DISTANCE where it is 0, and keep the smallest as a (1,) array")
+        "tag_goal: each predator that sees the prey offers its distance to it, each one that does "
+        "not offers UNSEEN_DISTANCE, and the team's goal is the smallest offer. Hints: notebook "
+        "ex03_goal_maps.ipynb, part 3")
 
 
 def smax_goal(obs):
     """SMAX-lite's m_g. obs: joint observation (N, obs_dim) of the N allies -> (N, 1) float in
     [0, 1], one goal per ally; g* = 0."""
     raise NotImplementedError(
-        "smax_goal: the enemies' 13-feature blocks start at column 13 * (N - 1), their health is "
-        "feature 0 of each block (0 when unseen), and the last E columns are the known-dead bits; "
-        "combine them with jnp.where into (N, E) remaining healths, then average over enemies")
+        "smax_goal: for each ally, take every enemy's health as that ally observes it (full for "
+        "an unseen living enemy, none for a known-dead one) and average over the enemies. Hints: "
+        "notebook ex03_goal_maps.ipynb, part 4")

@@ -36,18 +36,19 @@ from minicrl import icrl
 def gumbel_softmax(key, logits, tau=1.0):
     """Straight-through Gumbel-softmax. logits: (B, n) -> (hard, soft), both (B, n)."""
     raise NotImplementedError(
-        "gumbel_softmax: Gumbel noise is jax.random.gumbel(key, logits.shape) (or -log(-log(u))); "
-        "soft = jax.nn.softmax((logits + noise) / tau, axis=-1); hard = soft + "
-        "jax.lax.stop_gradient(jax.nn.one_hot(argmax(soft), n) - soft)")
+        "gumbel_softmax: add Gumbel(0, 1) noise to the logits and take the softmax at temperature "
+        "tau for soft; hard has the value of the one-hot of soft's largest entry and the gradient "
+        "of soft (straight-through). Hints: notebook ex04_soft_actions.ipynb, part 1")
 
 
 def discrete_head(key, out, mask, config, deterministic=False):
     """Logits out (B, n), mask (B, n) bool (or (B, 0) / None: no mask) -> icrl.ActorOut with
     action (B,) ints, critic_action (B, n) floats, log_prob (B,) = E_pi[log pi] per row."""
     raise NotImplementedError(
-        "discrete_head: logits = jnp.where(mask, out, -1e9); hard, soft = gumbel_softmax(key, "
-        "logits, config.tau); probs = jax.nn.softmax(logits); log_prob = sum(probs * "
-        "log_softmax(logits)); return icrl.ActorOut(action, critic_action, log_prob)")
+        "discrete_head: mask the invalid actions' logits, sample with your gumbel_softmax, "
+        "execute an argmax, give the critic the form of the action that config.critic_action "
+        "names, and compute the expected log-probability of the masked policy exactly. Hints: "
+        "notebook ex04_soft_actions.ipynb, part 2")
 
 
 def actor_loss(actor_params, params, key, batch, config, head):
@@ -55,6 +56,7 @@ def actor_loss(actor_params, params, key, batch, config, head):
     params: all parameters (phi, psi, log_alpha); batch: icrl.Batch with obs (B, obs_dim),
     goal (B, goal_dim), mask (B, n); head: the action head, e.g. discrete_head."""
     raise NotImplementedError(
-        "actor_loss: out = head(key, icrl.mlp(actor_params, concat([obs, goal])), batch.mask, "
-        "config); f from icrl.phi(params, obs, out.critic_action) and icrl.psi(params, goal); "
-        "loss = mean(stop_gradient(exp(log_alpha)) * out.log_prob - f), entropy = -mean(log_prob)")
+        "actor_loss: sample a fresh action with the actor and the head, let the critic score it "
+        "against the batch's goal, and return the batch mean of alpha (a constant) times log_prob "
+        "minus that score, with minus the mean log_prob as the entropy. Hints: notebook "
+        "ex04_soft_actions.ipynb, part 3")

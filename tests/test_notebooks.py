@@ -18,8 +18,8 @@ def test_notebook_runs(path, monkeypatch):
     run_notebook(path, path.parent, monkeypatch)
 
 
-def run_notebook(path, folder, monkeypatch):
-    """Execute a notebook in fast mode with `folder` as its working folder."""
+def run_notebook(path, folder, monkeypatch, env=None):
+    """Execute a notebook in fast mode with `folder` as its working folder; the executed notebook."""
     nbformat = pytest.importorskip("nbformat")
     nbclient = pytest.importorskip("nbclient")
     # The kernel imports this checkout's minicrl, whatever else is installed.
@@ -28,12 +28,13 @@ def run_notebook(path, folder, monkeypatch):
     # (make test sets the same for the whole suite). Settings already in the environment win.
     compile_env = {name: os.environ.get(name, value) for name, value in CHILD_ENV.items()}
     for name, value in {"MINICRL_FAST": "1", "MPLBACKEND": "Agg", "JAX_PLATFORMS": "cpu",
-                        **compile_env, "PYTHONPATH": pythonpath}.items():
+                        **compile_env, "PYTHONPATH": pythonpath, **(env or {})}.items():
         monkeypatch.setenv(name, value)
     notebook = nbformat.read(path, as_version=4)
     client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
                                      resources={"metadata": {"path": str(folder)}})
     client.execute()
+    return notebook
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
@@ -58,3 +59,13 @@ def test_a_results_reading_notebook_runs_from_the_repository_root(monkeypatch):
     """Lessons find benchmarks/results/ through minicrl.results_file, never '../': notebook 06
     reads smax.json and the cause study's files, here with the repository root as its folder."""
     run_notebook(ROOT / "notebooks" / "06_smax_lite.ipynb", ROOT, monkeypatch)
+
+
+def test_exercise_05_try_it_cells_accept_the_solutions(monkeypatch):
+    """The companion notebook's try-it checks run on solutions/ and print ok for every function:
+    no check fails correct code (on the shipped stubs they print "not written yet")."""
+    notebook = run_notebook(ROOT / "notebooks" / "ex05_training_step.ipynb", ROOT / "notebooks", monkeypatch,
+                            env={"MINICRL_EXERCISES": str(ROOT / "solutions")})
+    printed = "".join(o.get("text", "") for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    for function in ("alpha_loss", "update_step", "record"):
+        assert f"{function}: ok" in printed, f"the try-it cell of {function} did not accept the solution:\n{printed}"

@@ -76,7 +76,8 @@ def learning(impl, only=None):
     ex02 = gradelib.load_learner(impl / "ex02_relabeling.py", "ex02_relabeling")
     ex03 = gradelib.load_learner(impl / "ex03_goal_maps.py", "ex03_goal_maps")
     ex04 = gradelib.load_learner(impl / "ex04_soft_actions.py", "ex04_soft_actions")
-    room = gradelib.room_env()
+    ex05 = gradelib.load_learner(impl / "ex05_training_step.py", "ex05_training_step")
+    room, pair = gradelib.room_env(), gradelib.pair_env()
     runs = {
         "energy": lambda s: swap("energy", ex01.energy, s),
         "infonce_loss": lambda s: in_room(s, loss_fn=ex01.infonce_loss),
@@ -86,6 +87,9 @@ def learning(impl, only=None):
         "discrete_head": lambda s: in_room(s, head=ex04.discrete_head),
         "actor_loss": lambda s: in_room(s, actor_loss=ex04.actor_loss),
         "make_rendezvous_goal": lambda s: hall(ex03.make_rendezvous_goal, s),
+        "alpha_loss": lambda s: swap("alpha_loss", ex05.alpha_loss, s),
+        "update_step": lambda s: swap("update_step", ex05.update_step, s),
+        "record": lambda s: in_pair(ex05.record, s),
         "untrained": lambda s: untrained(room, s),
         "1-bit-goal": lambda s: hall(None, s),
     }
@@ -104,6 +108,11 @@ def learning(impl, only=None):
         return gradelib.success_rate(env, params, gradelib.hall_config(), g_star=pieces.get("g_star"),
                                      deterministic=False)
 
+    def in_pair(record, seed):
+        with gradelib.Patched([(icrl, "record", record)]):
+            params = gradelib.train_params(pair, seed, gradelib.hall_config())
+        return gradelib.success_rate(pair, params, gradelib.hall_config())
+
     def untrained(env, seed):
         import jax
         params = icrl.init_params(jax.random.PRNGKey(seed), env.obs_dim, env.action_spec, env.goal_dim,
@@ -114,7 +123,7 @@ def learning(impl, only=None):
         run = runs[name]
         start = time.perf_counter()
         values = [run(seed) for seed in range(5)]
-        threshold = gradelib.THRESHOLD["hall" if "goal" in name else "room"]   # 1-bit-goal: hall too
+        threshold = gradelib.THRESHOLD["hall" if "goal" in name else "pair" if name == "record" else "room"]
         print(f"{name}: success {', '.join(f'{v:.2f}' for v in values)} (min {min(values):.2f}, "
               f"threshold {threshold}) {time.perf_counter() - start:.0f} s", flush=True)
 

@@ -42,6 +42,7 @@ EXERCISES = {
     "ex02_relabeling": ("sample_future_indices", "sample_batch"),
     "ex03_goal_maps": ("make_rendezvous_goal", "make_switch_goal", "tag_goal", "smax_goal"),
     "ex04_soft_actions": ("gumbel_softmax", "discrete_head", "actor_loss"),
+    "ex05_training_step": ("alpha_loss", "update_step", "record"),
 }
 FUNCTION_TO_EXERCISE = {f: ex for ex, fs in EXERCISES.items() for f in fs}
 
@@ -93,7 +94,8 @@ def jitted_oracle():
         sample_batch=jax.jit(o.sample_batch, static_argnums=3),
         gumbel_softmax=jax.jit(o.gumbel_softmax),
         discrete_head=jax.jit(o.discrete_head, static_argnums=(3, 4)),
-        actor_loss=jax.jit(o.actor_loss, static_argnums=(4, 5)))
+        actor_loss=jax.jit(o.actor_loss, static_argnums=(4, 5)), alpha_loss=jax.jit(o.alpha_loss),
+        update_step=jax.jit(o.update_step, static_argnums=(3, 4)), record=jax.jit(o.record, static_argnums=(4, 5)))
 
 
 class OracleCalled(Exception):
@@ -270,6 +272,10 @@ HALL = ("#######",     # two agents meet anywhere in a 2 x 5 hall, 10 steps
         "#.....#",
         "#.....#",
         "#######")
+PAIR = ("#######",     # two agents hold both targets of a 2 x 5 hall, 10 steps
+        "#T...T#",
+        "#.....#",
+        "#######")
 
 
 def tiny_config(**overrides):
@@ -290,6 +296,12 @@ def hall_env():
     return GridEnv(layout=HALL, num_agents=2, max_steps=10, goal="meet")
 
 
+def pair_env():
+    """The team's occupancy is the goal: only the two agents together hold both targets."""
+    from minicrl.envs.grid import GridEnv
+    return GridEnv(layout=PAIR, num_agents=2, max_steps=10, goal="occupancy")
+
+
 def hall_config():
     """Two agents need a wider network and more updates than one."""
     return tiny_config(hidden=(64, 64), updates_per_epoch=16, num_epochs=20)
@@ -297,7 +309,7 @@ def hall_config():
 
 # The solution's worst final success over 5 seeds (tests/grading/false_fail_rate.py --learning)
 # sits above these thresholds; the untrained policy sits below them.
-THRESHOLD = {"room": 0.8, "hall": 0.75}
+THRESHOLD = {"room": 0.8, "hall": 0.75, "pair": 0.6}
 
 
 def expect_learns(function, success, threshold, task="a 12-cell room (one agent, 15 epochs)"):

@@ -89,6 +89,38 @@ MUTANTS = [
            "loss = jnp.mean(alpha * out.log_prob - f)", "loss = jnp.mean(alpha * out.log_prob + f)"),
     Mutant("actor: scores the stored batch.action, not a fresh action", "ex04_soft_actions", "actor_loss",
            "icrl.phi(params, batch.obs, out.critic_action)", "icrl.phi(params, batch.obs, batch.action)"),
+    Mutant("alpha: wrong sign (alpha falls when the entropy is too low)", "ex05_training_step", "alpha_loss",
+           "return jnp.exp(log_alpha) * gap", "return -jnp.exp(log_alpha) * gap"),
+    Mutant("alpha: no stop-gradient on the entropy (alpha's loss trains the actor)", "ex05_training_step",
+           "alpha_loss", "gap = jax.lax.stop_gradient(entropy - target_entropy)", "gap = entropy - target_entropy"),
+    Mutant("alpha: log_alpha where alpha is meant", "ex05_training_step", "alpha_loss",
+           "return jnp.exp(log_alpha) * gap", "return log_alpha * gap", subtle=True),
+    Mutant("step: the actor's loss also trains the critic", "ex05_training_step", "update_step",
+           "    (a_loss, entropy), a_grads = jax.value_and_grad(pieces.actor_loss, has_aux=True)(\n"
+           "        params[\"actor\"], params, key, batch, config, pieces.head)",
+           "    (a_loss, entropy), (a_grads, a_all) = jax.value_and_grad(\n"
+           "        lambda ap, p: pieces.actor_loss(ap, p, key, batch, config, pieces.head), argnums=(0, 1),\n"
+           "        has_aux=True)(params[\"actor\"], params)\n"
+           "    c_grads = {k: jax.tree.map(jnp.add, c_grads[k], a_all[k]) for k in (\"phi\", \"psi\")}"),
+    Mutant("step: the actor is scored by the already-updated critic", "ex05_training_step", "update_step",
+           "        params[\"actor\"], params, key, batch, config, pieces.head)",
+           "        params[\"actor\"], {**params, **jax.tree.map(lambda p, g: p - config.lr * g, critic, c_grads)},\n"
+           "        key, batch, config, pieces.head)", subtle=True),
+    Mutant("step: a fresh Adam state every step (state.opt_state ignored)", "ex05_training_step", "update_step",
+           ".update(grads, state.opt_state, params)", ".update(grads, icrl.OPTIMIZER(config.lr).init(params), params)",
+           subtle=True),
+    Mutant("step: the actor ascends its loss", "ex05_training_step", "update_step",
+           '"actor": a_grads,', '"actor": jax.tree.map(jnp.negative, a_grads),'),
+    Mutant("step: info's alpha after the step, not the one the step used", "ex05_training_step", "update_step",
+           '"alpha": jnp.exp(params["log_alpha"])}', '"alpha": jnp.exp(params["log_alpha"] - config.lr * al_grad)}',
+           subtle=True),
+    Mutant("record: each agent's own goal where the team's is meant", "ex05_training_step", "record",
+           "goals = jnp.repeat(goals[:, None, :], N, axis=1)",
+           "goals = jax.vmap(jax.vmap(lambda o: m_g(jnp.broadcast_to(o, (N,) + o.shape))))(obs)"),
+    Mutant("record: a per-agent goal map's agent 0 goal copied into every row", "ex05_training_step", "record",
+           "    seen = obs if columns", "    goals = jnp.repeat(goals[:, :1], N, axis=1)\n    seen = obs if columns"),
+    Mutant("record: m_g reads only the columns the networks see", "ex05_training_step", "record",
+           "goals = jax.vmap(m_g)(obs)", "goals = jax.vmap(m_g)(obs if columns is None else obs[..., jnp.array(columns)])"),
 ]
 
 

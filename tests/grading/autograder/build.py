@@ -3,7 +3,7 @@
 The zip holds, at its root, setup.sh and run_autograder (Gradescope's autograder
 specification), constraints.txt (the exact versions installed here, which the grader's
 thresholds were measured with), and the grading tree: minicrl/, tests/grading's grader and
-its four test files, and pyproject.toml. It holds no solutions/ and none of the grader's
+its five test files, and pyproject.toml. It holds no solutions/ and none of the grader's
 fixtures of correct or mutated answers: the oracle is minicrl itself.
 """
 import importlib.metadata as metadata
