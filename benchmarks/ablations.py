@@ -175,7 +175,7 @@ def main():
     # Each study's record carries its budget, and a run updates only its own studies, so a
     # long benchmark can be run (and rerun) a study at a time into one file.
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
-    results.setdefault("configs", {}).update(grid=vars(config_for(args.grid or "grid:switches", args)), smax=ICRL_SMAX)
+    results.setdefault("configs", {}).update(grid=vars(config_for(args.grid or "grid:switches", args)), smax=presets.settings("icrl", "smax:3m"))
     for name in args.studies:
         for env_name in envs[name]:
             record = {**budget, **study(name, env_name, args)}

@@ -342,7 +342,7 @@ class TrainState(NamedTuple):
 
 def update_step(state: TrainState, batch: Batch, key, config: Config, pieces: Pieces):
     """One gradient step of actor, alpha and critic, all from the same parameters and batch: the critic's
-    loss depends on neither the actor nor alpha, so this is the same as updating one after another."""
+    loss depends on neither the actor nor alpha, so this is updating actor and alpha, then the critic."""
     params = state.params
     (a_loss, entropy), g_actor = jax.value_and_grad(pieces.actor_loss, has_aux=True)(
         params["actor"], params, key, batch, config, pieces.head)
