@@ -1,5 +1,9 @@
 """Exercise 03: choosing the goal map m_g (notebook ex03_goal_maps.ipynb).
 
+WHEN. Parts 1 and 2 (the grids) after lesson 03; part 3 (tag_goal) after lesson 05, part 4
+(smax_goal) after lesson 06. The grader grades each function on its own, so a file with only
+the first two written scores their points.
+
 TASK. A goal map m_g turns the joint observation obs (N, obs_dim) of all agents into the
 achieved goal g (goal_dim,); the commanded goal g* says which g is a success. The critic
 learns which goals follow which (o, a), and the other goals of a batch are its negatives:

@@ -10,8 +10,10 @@ import jax.numpy as jnp
 from minicrl import icrl
 
 
-def _last_step_of_episode(episode_id):
-    """For every (t, c): the last time index of t's episode in column c. (T, C) -> (T, C)."""
+def episode_ends(episode_id):
+    """For every (t, c): the last time index of t's episode in column c. (T, C) -> (T, C).
+
+    An episode is a run of equal ids in a column; the buffer's last row also ends one."""
     T = episode_id.shape[0]
     t = jnp.arange(T)[:, None]
     # Step t closes its episode when the next row has another id, or at the buffer's end.
@@ -29,7 +31,7 @@ def sample_future_indices(key, episode_id, gamma):
     steps left in t's episode (the geometric is truncated, not clipped); t' = t where L = 0.
     """
     t = jnp.arange(episode_id.shape[0])[:, None]
-    steps_left = _last_step_of_episode(episode_id) - t            # L, (T, C)
+    steps_left = episode_ends(episode_id) - t                     # L, (T, C)
     # Inverse CDF of the truncated geometric: P(Delta <= k) = (1 - gamma^k) / (1 - gamma^L).
     # Solving u = P(Delta <= k) for k gives k = log(1 - u (1 - gamma^L)) / log(gamma);
     # rounding up turns it into an integer in 1 .. L.

@@ -9,7 +9,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "grading"))
-from gradelib import CHILD_ENV  # noqa: E402  the grader's compile settings
+from gradelib import CHILD_ENV, EXERCISES  # noqa: E402  the grader's compile settings
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
@@ -61,11 +61,15 @@ def test_a_results_reading_notebook_runs_from_the_repository_root(monkeypatch):
     run_notebook(ROOT / "notebooks" / "06_smax_lite.ipynb", ROOT, monkeypatch)
 
 
-def test_exercise_05_try_it_cells_accept_the_solutions(monkeypatch):
-    """The companion notebook's try-it checks run on solutions/ and print ok for every function:
-    no check fails correct code (on the shipped stubs they print "not written yet")."""
-    notebook = run_notebook(ROOT / "notebooks" / "ex05_training_step.ipynb", ROOT / "notebooks", monkeypatch,
+COMPANIONS = [p for p in NOTEBOOKS if p.stem in EXERCISES]   # exNN_*.ipynb, one per exercise
+
+
+@pytest.mark.parametrize("path", COMPANIONS, ids=[p.stem for p in COMPANIONS])
+def test_exercise_try_it_cells_accept_the_solutions(path, monkeypatch):
+    """A companion notebook's try-it checks run on solutions/ and print ok for every graded
+    function: no check fails correct code (on the shipped stubs they print "not written yet")."""
+    notebook = run_notebook(path, ROOT / "notebooks", monkeypatch,
                             env={"MINICRL_EXERCISES": str(ROOT / "solutions")})
     printed = "".join(o.get("text", "") for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", []))
-    for function in ("alpha_loss", "update_step", "record"):
+    for function in EXERCISES[path.stem]:
         assert f"{function}: ok" in printed, f"the try-it cell of {function} did not accept the solution:\n{printed}"

@@ -81,6 +81,7 @@ def learning(impl, only=None):
     runs = {
         "energy": lambda s: swap("energy", ex01.energy, s),
         "infonce_loss": lambda s: in_room(s, loss_fn=ex01.infonce_loss),
+        "episode_ends": lambda s: swap("episode_ends", ex02.episode_ends, s),
         "sample_future_indices": lambda s: in_room(s, relabel=ex02.sample_future_indices),
         "sample_batch": lambda s: in_room(s, sample_batch=ex02.sample_batch),
         "gumbel_softmax": lambda s: swap("gumbel_softmax", ex04.gumbel_softmax, s),

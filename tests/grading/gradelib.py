@@ -39,7 +39,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[2]
 # exercise file -> the functions it asks for, in the order of the file
 EXERCISES = {
     "ex01_infonce": ("energy", "infonce_loss"),
-    "ex02_relabeling": ("sample_future_indices", "sample_batch"),
+    "ex02_relabeling": ("episode_ends", "sample_future_indices", "sample_batch"),
     "ex03_goal_maps": ("make_rendezvous_goal", "make_switch_goal", "tag_goal", "smax_goal"),
     "ex04_soft_actions": ("gumbel_softmax", "discrete_head", "actor_loss"),
     "ex05_training_step": ("alpha_loss", "update_step", "record"),
@@ -89,7 +89,7 @@ def jitted_oracle():
     import jax
     o = oracle()
     return SimpleNamespace(
-        energy=jax.jit(o.energy), infonce_loss=jax.jit(o.infonce_loss, static_argnums=1),
+        energy=jax.jit(o.energy), episode_ends=jax.jit(o.episode_ends), infonce_loss=jax.jit(o.infonce_loss, static_argnums=1),
         sample_future_indices=jax.jit(o.sample_future_indices, static_argnums=2),
         sample_batch=jax.jit(o.sample_batch, static_argnums=3),
         gumbel_softmax=jax.jit(o.gumbel_softmax),

@@ -1,8 +1,11 @@
-"""Grading exercise 02: sample_future_indices(key, episode_id, gamma) and
-sample_batch(key, buffer, future, batch_size).
+"""Grading exercise 02: episode_ends(episode_id), sample_future_indices(key, episode_id, gamma)
+and sample_batch(key, buffer, future, batch_size).
 
-Both are random, so they are graded by distribution: many fixed-seed draws, chi-square tests
-against the exact probabilities (gradelib.ALPHA), and properties every draw must satisfy.
+episode_ends is deterministic: compared with obvious numpy loops on hand-made layouts and
+random buffers. The other two are random, so they are graded by distribution: many fixed-seed
+draws, chi-square tests against the exact probabilities (gradelib.ALPHA), and properties every
+draw must satisfy. While sample_future_indices is graded, its calls to episode_ends go to the
+oracle's, as for every sibling function.
 """
 import functools
 
@@ -51,6 +54,57 @@ LAYOUTS = {
 def draws(fn, episode_id, gamma, n, seed):
     keys = jax.random.split(jax.random.PRNGKey(seed), n)
     return np.asarray(gradelib.vmapped(fn, (0, None, None), 2)(keys, episode_id, gamma))
+
+
+# ----------------------------------------------------------------------------------------
+# episode_ends
+# ----------------------------------------------------------------------------------------
+def random_buffer(seed, T=24, C=6, empty=5):
+    """Episode ids (T, C) of random lengths, the first `empty` rows unfilled (id -1)."""
+    rng = np.random.default_rng(seed)
+    ends = np.cumsum(rng.random((T - empty, C)) < 0.3, axis=0)          # a new episode w.p. 0.3
+    return jnp.asarray(np.concatenate([np.full((empty, C), -1), ends]), jnp.int32)
+
+
+def ends(fn, episode_id):
+    return jax.jit(fn)(episode_id)
+
+
+@pytest.mark.grades("episode_ends", points=1)
+def test_episode_ends_shape(learner):
+    for name, e in LAYOUTS.items():
+        out = learner.run(ends, e)
+        expect_shape("episode_ends", out, e.shape, f" (the {name!r} layout, episode_id {e.shape})")
+        expect(np.issubdtype(np.asarray(out).dtype, np.integer),
+               f"episode_ends: time indices should be integers, got dtype {np.asarray(out).dtype}")
+
+
+@pytest.mark.grades("episode_ends", points=3)
+def test_episode_ends_find_each_episodes_last_step(learner):
+    cases = {**LAYOUTS, **{f"random buffer {s}": random_buffer(s) for s in (0, 1)}}
+    for name, e in cases.items():
+        got, want = np.asarray(learner.run(ends, e)), np.arange(e.shape[0])[:, None] + steps_left(e)
+        t, c = np.nonzero(got != want) if got.shape == want.shape else ((), ())
+        if len(t):
+            t, c = int(t[0]), int(c[0])
+            fail(f"episode_ends (the {name!r} layout): step {t} of column {c} (episode id "
+                 f"{int(e[t, c])}) ends its episode at {want[t, c]}, got {got[t, c]}. An episode is a "
+                 f"run of equal ids in a column, and the buffer's last row ({e.shape[0] - 1}) ends one; "
+                 f"column {c}'s ids: {show(np.asarray(e[:, c]))}")
+
+
+@pytest.mark.grades("episode_ends", points=1)
+@pytest.mark.learning
+def test_episode_ends_plugged_into_training_still_learns(learner):
+    learner.run(ends, LAYOUTS["mixed episodes"])                        # fails fast
+    success = gradelib.success_rate(gradelib.room_env(), learner.run(train_with_ends, 0))
+    gradelib.expect_learns("episode_ends", success, gradelib.THRESHOLD["room"])
+
+
+def train_with_ends(episode_ends, seed):
+    from minicrl import icrl
+    with gradelib.Patched([(icrl, "episode_ends", episode_ends)]):    # sample_future_indices calls it
+        return gradelib.train_params(gradelib.room_env(), seed)
 
 
 # ----------------------------------------------------------------------------------------
