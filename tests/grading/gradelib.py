@@ -328,6 +328,14 @@ def train_params(env, seed, config=None, **pieces):
     return params
 
 
+def train_patched(fn, name, seed, env=None, config=None):
+    """(Recording child) train_params with minicrl.icrl.<name> replaced by the graded fn: for the
+    pieces the loop reaches by name (critic_loss calls energy, update_epoch update_step, ...)."""
+    from minicrl import icrl
+    with Patched([(icrl, name, fn)]):
+        return train_params(env or room_env(), seed, config)
+
+
 def success_rate(env, params, config=None, g_star=None, deterministic=True, seed=0):
     """(Checking child) The oracle's own evaluation of trained parameters: the success rate of
     the first episode of config.eval_envs envs, the actor commanded g_star (default env.g_star)."""

@@ -89,15 +89,9 @@ def test_energy_gradient_is_finite_where_distance_is_zero(learner):
 @pytest.mark.learning
 def test_energy_plugged_into_training_still_learns(learner):
     learner.run(jitted, *reps(0, 2, 2, 3))     # fails fast where the unit tests failed
-    params = learner.run(train_with_energy, 0)
+    params = learner.run(gradelib.train_patched, "energy", 0)          # critic_loss calls icrl.energy
     success = gradelib.success_rate(gradelib.room_env(), params)
     gradelib.expect_learns("energy", success, gradelib.THRESHOLD["room"])
-
-
-def train_with_energy(energy, seed):
-    from minicrl import icrl
-    with gradelib.Patched([(icrl, "energy", energy)]):   # critic_loss calls icrl.energy
-        return gradelib.train_params(gradelib.room_env(), seed)
 
 
 # ----------------------------------------------------------------------------------------

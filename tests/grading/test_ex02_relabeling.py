@@ -97,14 +97,8 @@ def test_episode_ends_find_each_episodes_last_step(learner):
 @pytest.mark.learning
 def test_episode_ends_plugged_into_training_still_learns(learner):
     learner.run(ends, LAYOUTS["mixed episodes"])                        # fails fast
-    success = gradelib.success_rate(gradelib.room_env(), learner.run(train_with_ends, 0))
+    success = gradelib.success_rate(gradelib.room_env(), learner.run(gradelib.train_patched, "episode_ends", 0))
     gradelib.expect_learns("episode_ends", success, gradelib.THRESHOLD["room"])
-
-
-def train_with_ends(episode_ends, seed):
-    from minicrl import icrl
-    with gradelib.Patched([(icrl, "episode_ends", episode_ends)]):    # sample_future_indices calls it
-        return gradelib.train_params(gradelib.room_env(), seed)
 
 
 # ----------------------------------------------------------------------------------------

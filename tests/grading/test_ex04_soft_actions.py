@@ -126,13 +126,8 @@ def check_gumbel_distribution(draw, tau, seed):
 @pytest.mark.learning
 def test_gumbel_plugged_into_training_still_learns(learner):
     learner.run(gumbel_draws, LOGITS, 1.0, 2, 0, rows=2)   # fails fast
-    success = gradelib.success_rate(gradelib.room_env(), learner.run(train_with_gumbel, 0))
+    success = gradelib.success_rate(gradelib.room_env(), learner.run(gradelib.train_patched, "gumbel_softmax", 0))
     gradelib.expect_learns("gumbel_softmax", success, gradelib.THRESHOLD["room"])
-
-
-def train_with_gumbel(gumbel_softmax, seed):
-    with gradelib.Patched([(icrl, "gumbel_softmax", gumbel_softmax)]):  # discrete_head calls it
-        return gradelib.train_params(gradelib.room_env(), seed)
 
 
 # ----------------------------------------------------------------------------------------

@@ -74,14 +74,8 @@ def test_alpha_loss_does_not_train_the_policy(learner):
 @pytest.mark.learning
 def test_alpha_loss_plugged_into_training_still_learns(learner):
     learner.run(alpha_value_and_grads, *CASES[0])                      # fails fast
-    success = gradelib.success_rate(gradelib.room_env(), learner.run(train_with, "alpha_loss", 0))
+    success = gradelib.success_rate(gradelib.room_env(), learner.run(gradelib.train_patched, "alpha_loss", 0))
     gradelib.expect_learns("alpha_loss", success, gradelib.THRESHOLD["room"])
-
-
-def train_with(fn, name, seed, env=None, config=None):
-    """Train the oracle's loop with icrl.<name> replaced (update_step and record call it)."""
-    with gradelib.Patched([(icrl, name, fn)]):
-        return gradelib.train_params(env or gradelib.room_env(), seed, config)
 
 
 # ----------------------------------------------------------------------------------------
@@ -211,7 +205,7 @@ def test_the_actor_moves_by_its_own_loss_only(learner):
 def test_update_step_plugged_into_training_still_learns(learner):
     state, batch, key, cfg = step_setup(0, 0.0)                          # fails fast
     learner.run(stepped, state, batch, key, cfg, pieces())
-    success = gradelib.success_rate(gradelib.room_env(), learner.run(train_with, "update_step", 0))
+    success = gradelib.success_rate(gradelib.room_env(), learner.run(gradelib.train_patched, "update_step", 0))
     gradelib.expect_learns("update_step", success, gradelib.THRESHOLD["room"])
 
 
@@ -316,7 +310,7 @@ def test_record_stores_what_the_networks_see(learner):
 def test_record_plugged_into_training_still_learns(learner):
     learner.run(recorded, *step_rows(0), team_goal)                        # fails fast
     env = gradelib.pair_env()
-    params = learner.run(train_with, "record", 0, env, gradelib.hall_config())
+    params = learner.run(gradelib.train_patched, "record", 0, env, gradelib.hall_config())
     success = gradelib.success_rate(env, params, gradelib.hall_config())
     gradelib.expect_learns("record", success, gradelib.THRESHOLD["pair"],
                            task="a 2 x 5 hall with two targets (the team's occupancy is the goal, 20 epochs)")
