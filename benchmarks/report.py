@@ -37,13 +37,8 @@ def _load_stats():
 
 stats = _load_stats()
 
-# The paper's numbers (its table of maximum performance: the best evaluation of training,
-# mean over its seeds, 50M env steps on JaxMARL's SMAX), printed beside ours and labelled so.
-PAPER_SMAX = {"3m": {"icrl": 0.94, "ippo": 0.00, "mappo": 0.36},
-              "2s3z": {"icrl": 0.95, "ippo": 0.00, "mappo": 0.00},
-              "8m": {"icrl": 0.84, "ippo": 0.00, "mappo": 0.00},
-              "3s_vs_5z": {"icrl": 0.95, "ippo": 0.00, "mappo": 0.00},
-              "6h_vs_8z": {"icrl": 1.00, "ippo": 0.00, "mappo": 0.00}}
+# The paper's numbers, printed beside ours and labelled so (one file, which lesson 06 reads too).
+PAPER_SMAX = json.loads((RESULTS / "paper_smax.json").read_text())["win_rate"]
 MAPS = tuple(PAPER_SMAX)
 ALGO_NAMES = {"icrl": "ICRL", "ippo": "IPPO", "mappo": "MAPPO"}
 
