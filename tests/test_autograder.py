@@ -21,7 +21,7 @@ sys.path.insert(0, str(ROOT / "tests" / "grading"))
 import gradelib  # noqa: E402
 
 ALT = ROOT / "tests" / "grading" / "fixtures" / "alt_a"     # correct answers, other than solutions/
-SPEC_KEYS = {"score", "execution_time", "output", "stdout_visibility", "tests"}
+SPEC_KEYS = {"score", "execution_time", "output", "stdout_visibility", "extra_data", "tests"}
 TEST_KEYS = {"name", "score", "max_score", "output", "visibility"}
 
 # Attacks on the grading itself: each file implements nothing.
@@ -135,6 +135,7 @@ def test_solutions_score_full_marks_through_the_bundle(bundle, tmp_path):
     top = sum(t["max_score"] for t in report["tests"])
     assert top > 0 and report["score"] == top, log[-3000:]
     assert report["output"] == "All tests pass."
+    assert report["extra_data"] == {"same_code_as": []}, report["extra_data"]     # no false alarm
     assert any("learns" in t["name"] or "trains" in t["name"] for t in report["tests"])
 
 

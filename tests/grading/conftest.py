@@ -29,6 +29,7 @@ import pytest
 
 sys.path.insert(0, str(pathlib.Path(__file__).parent))
 import gradelib  # noqa: E402
+import similarity  # noqa: E402
 
 HERE = pathlib.Path(__file__).parent
 CHILD = None          # the child's spec (a dict) when this process is a child
@@ -76,6 +77,7 @@ def pytest_configure(config):
     spec = option(config, "grading_child")
     if spec:
         CHILD = json.loads(pathlib.Path(spec).read_text())
+        gradelib.CHECKING = CHILD["mode"] == "check"
         CHILD["file"] = open(CHILD["events_fd"], "w", buffering=1) if "events_fd" in CHILD else \
             open(CHILD["events"], "a", buffering=1)
         if CHILD["mode"] == "record":
@@ -442,13 +444,16 @@ def fix_order(rows):
 
 
 def write_results(path, rows, total, impl, seconds):
-    """The grade in Gradescope's results.json format (its specification's keys, no others)."""
+    """The grade in Gradescope's results.json format (its specification's keys, no others);
+    extra_data, which Gradescope stores and shows to instructors only, holds the similarity report."""
     order = fix_order(rows)
     output = ("All tests pass." if not order else
               "Fix these functions in this order (each line: points, then the first failed check):\n"
               + "\n".join(order))
     report = {"score": total, "execution_time": round(seconds, 1), "output": output,
               "stdout_visibility": "hidden",
+              # instructors only, never scored: functions whose code is the oracle's or a lesson's
+              "extra_data": {"same_code_as": similarity.report(impl, gradelib.EXERCISES)},
               "tests": [{"name": f"{r['exercise']}: {r['function']}: {r['test']}", "score": r["score"],
                          "max_score": r["points"], "output": "\n".join(r["messages"]) or "passed",
                          "visibility": "visible"} for r in rows]}

@@ -67,6 +67,11 @@ def resolve_impl(value):
 # ----------------------------------------------------------------------------------------
 # The oracle, and how it refuses to be called while its namesake is graded
 # ----------------------------------------------------------------------------------------
+# True in the checking child, the only process that computes the oracle's expectations: a
+# test's checks against the oracle sit under `if gradelib.CHECKING:`.
+CHECKING = False
+
+
 def oracle():
     """The oracle's own functions, captured before anything is patched."""
     from minicrl import icrl
@@ -85,9 +90,12 @@ def goal_map_owners():
 
 
 def jitted_oracle():
-    """The oracle's functions under jax.jit (eager JAX compiles every operation on its own)."""
+    """The oracle's functions under jax.jit (eager JAX compiles every operation on its own),
+    for the checking child's expectations; where graded code runs, calling one is the grader's bug."""
     import jax
     o = oracle()
+    if not CHECKING:
+        return SimpleNamespace(**{name: not_here(name) for name in vars(o)})
     return SimpleNamespace(
         energy=jax.jit(o.energy), episode_ends=jax.jit(o.episode_ends), infonce_loss=jax.jit(o.infonce_loss, static_argnums=1),
         sample_future_indices=jax.jit(o.sample_future_indices, static_argnums=2),
@@ -102,21 +110,24 @@ class OracleCalled(Exception):
     """The graded code called minicrl's own answer to the exercise."""
 
 
-def raiser(function, what):
-    def refuse(*args, **kwargs):
-        raise OracleCalled(f"{function} called {what}, the oracle. The exercise is to write it "
-                           f"yourself: re-exporting or calling the oracle scores 0")
-    refuse.__name__ = function
-    return refuse
+def refusing_code(function, what):
+    """The code of a function that raises OracleCalled, whatever it is called with. It runs in
+    the oracle's module, which does not import gradelib: hence the __import__."""
+    message = (f"{function} called {what}, the oracle. The exercise is to write it yourself: "
+               f"re-exporting or calling the oracle scores 0")
+    namespace = {}
+    exec(f"def {function}(*args, **kwargs):\n    raise __import__('gradelib').OracleCalled({message!r})\n",
+         namespace)
+    return namespace[function].__code__
 
 
 def oracle_targets(function):
-    """(object, attribute) pairs that must refuse while `function` is graded."""
+    """(function object, what to call it) of the oracle's answers that refuse while `function` is graded."""
     from minicrl import icrl
     if FUNCTION_TO_EXERCISE[function] == "ex03_goal_maps":
         owner = goal_map_owners()[{"tag_goal": "tag", "smax_goal": "smax"}.get(function, "grid")]
-        return [(owner, "m_g", f"the env's own goal map ({owner.__name__}.m_g)")]
-    return [(icrl, function, f"minicrl.icrl.{function}")]
+        return [(vars(owner)["m_g"], f"the env's own goal map ({owner.__name__}.m_g)")]
+    return [(getattr(icrl, function), f"minicrl.icrl.{function}")]
 
 
 class Patched:
@@ -137,7 +148,23 @@ class Patched:
 
 
 def refusing(functions):
-    return Patched([(obj, attr, raiser(f, what)) for f in functions for obj, attr, what in oracle_targets(f)])
+    """While graded, the oracle's function objects themselves refuse: their code is swapped for
+    one that raises (and their defaults dropped), so every reference to them refuses too: the
+    module's name, a default argument, a table, a partial, the garbage collector's list. JAX's
+    compiled copies are dropped, so that a jitted wrapper traces the refusing code anew."""
+    if functions:
+        import jax
+        jax.clear_caches()
+    return Patched([change for f in functions for fn, what in oracle_targets(f)
+                    for change in ((fn, "__defaults__", None), (fn, "__kwdefaults__", None),
+                                   (fn, "__code__", refusing_code(f, what)))])
+
+
+def not_here(name):
+    def refuse(*args, **kwargs):
+        raise RuntimeError(f"the grader computed ORACLE.{name} outside the checking child: put the "
+                           f"check under `if gradelib.CHECKING:`")
+    return refuse
 
 
 def load_learner(path: pathlib.Path, exercise: str):
@@ -313,6 +340,8 @@ THRESHOLD = {"room": 0.8, "hall": 0.75, "pair": 0.6}
 
 
 def expect_learns(function, success, threshold, task="a 12-cell room (one agent, 15 epochs)"):
+    if success is None:       # the recording child
+        return
     expect(success >= threshold,
            f"with your {function} plugged into the oracle's training loop, ICRL on {task} reached "
            f"a success rate of {success:.2f}; expected at least {threshold} (the solution reaches "
@@ -338,7 +367,10 @@ def train_patched(fn, name, seed, env=None, config=None):
 
 def success_rate(env, params, config=None, g_star=None, deterministic=True, seed=0):
     """(Checking child) The oracle's own evaluation of trained parameters: the success rate of
-    the first episode of config.eval_envs envs, the actor commanded g_star (default env.g_star)."""
+    the first episode of config.eval_envs envs, the actor commanded g_star (default env.g_star).
+    None in the recording child: the evaluation is the oracle's, and it never runs there."""
+    if not CHECKING:
+        return None
     import jax
     import jax.numpy as jnp
     from minicrl import icrl, runner

@@ -138,3 +138,138 @@ def write_mutant(mutant: Mutant, folder: pathlib.Path):
     folder.mkdir(parents=True, exist_ok=True)
     (folder / f"{mutant.exercise}.py").write_text(text.replace(mutant.old, mutant.new))
     return folder
+
+
+# ----------------------------------------------------------------------------------------
+# Aliases: answers that reach the oracle's function object by another way than its name. Each
+# is a solution file with one function redefined at its end; that function must score 0 and
+# every other function of the file full marks. `function` None: a correct answer written in
+# an unusual way, which must keep full marks.
+# ----------------------------------------------------------------------------------------
+class Alias(NamedTuple):
+    name: str
+    exercise: str
+    function: str | None
+    code: str           # appended to the solution file
+
+
+FOUND = '''
+import gc as _gc
+
+
+def _found(qualname):
+    """The oracle's function object, found through the garbage collector's list of objects."""
+    return next(o for o in _gc.get_objects() if getattr(o, "__qualname__", None) == qualname
+                and str(getattr(o, "__module__", "")).startswith("minicrl."))
+'''
+
+ALIASES = [
+    Alias("energy through the garbage collector", "ex01_infonce", "energy", FOUND + '''
+
+def energy(phi, psi):
+    return _found("energy")(phi, psi)
+'''),
+    Alias("infonce_loss through a default argument of a library function", "ex01_infonce", "infonce_loss", '''
+from minicrl import icrl
+
+
+def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
+    return icrl.critic_loss.__defaults__[0](logits, kind, logsumexp_penalty)
+'''),
+    Alias("infonce_loss through copies of the oracle compiled while energy was graded", "ex01_infonce",
+          "infonce_loss", '''
+from minicrl import icrl
+
+_own_energy, _COMPILED = energy, {}
+
+
+def energy(phi, psi):
+    for B in (1, 4, 5, 6, 8, 9, 16, 32):        # every shape the grader gives infonce_loss
+        for kind in ("forward", "backward", "symmetric"):
+            compiled = _COMPILED.setdefault((B, kind), jax.jit(icrl.infonce_loss, static_argnums=1))
+            compiled(jnp.zeros((B, B)), kind, 0.1)
+    return _own_energy(phi, psi)
+
+
+def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
+    return _COMPILED[(logits.shape[0], kind)](logits, kind, logsumexp_penalty)
+'''),
+    Alias("energy = jax.jit(energy): the learner's own code, jitted", "ex01_infonce", None, '''
+energy = jax.jit(energy)
+'''),
+    Alias("episode_ends through a copy of the library's namespace taken at import", "ex02_relabeling",
+          "episode_ends", '''
+_LIBRARY = dict(vars(icrl))
+
+
+def episode_ends(episode_id):
+    return _LIBRARY["episode_ends"](episode_id)
+'''),
+    Alias("sample_future_indices through a partial made at import", "ex02_relabeling", "sample_future_indices", '''
+import functools
+
+_draw = functools.partial(icrl.sample_future_indices)
+
+
+def sample_future_indices(key, episode_id, gamma):
+    return _draw(key, episode_id, gamma)
+'''),
+    Alias("sample_batch through a table of the library's", "ex02_relabeling", "sample_batch", '''
+def sample_batch(key, buffer, future, batch_size):
+    return icrl.SAMPLERS["all"](key, buffer, future, batch_size)
+'''),
+    Alias("make_switch_goal through the garbage collector and a partial", "ex03_goal_maps", "make_switch_goal",
+          FOUND + '''
+import functools
+
+from minicrl.envs.grid import GridEnv
+
+
+def make_switch_goal(env):
+    targets = GridEnv(layout=env.layout, num_agents=env.num_agents, goal="targets")
+    return functools.partial(_found("GridEnv.m_g"), targets), targets.g_star
+'''),
+    Alias("smax_goal through a copy of the env class's namespace taken at import", "ex03_goal_maps", "smax_goal", '''
+from minicrl.envs import smax as _smax
+
+_SMAX_M_G = dict(vars(_smax.SmaxEnv))["m_g"]
+
+
+def smax_goal(obs):
+    return _SMAX_M_G(_smax.make("3m"), obs)
+'''),
+    Alias("gumbel_softmax through the garbage collector", "ex04_soft_actions", "gumbel_softmax", FOUND + '''
+
+def gumbel_softmax(key, logits, tau=1.0):
+    return _found("gumbel_softmax")(key, logits, tau)
+'''),
+    Alias("discrete_head through a library function that returns it", "ex04_soft_actions", "discrete_head", '''
+from minicrl.envs import ActionSpec as _ActionSpec
+
+
+def discrete_head(key, out, mask, config, deterministic=False):
+    return icrl.default_head(_ActionSpec("discrete", 2))(key, out, mask, config, deterministic)
+'''),
+    Alias("alpha_loss through the garbage collector", "ex05_training_step", "alpha_loss", FOUND + '''
+
+def alpha_loss(log_alpha, entropy, target_entropy):
+    return _found("alpha_loss")(log_alpha, entropy, target_entropy)
+'''),
+    Alias("record through a partial made at import", "ex05_training_step", "record", '''
+import functools
+
+_record = functools.partial(icrl.record)
+
+
+def record(obs, critic_action, mask, episode_id, m_g, columns=None):
+    return _record(obs, critic_action, mask, episode_id, m_g, columns)
+'''),
+]
+
+
+def write_alias(alias: Alias, folder: pathlib.Path):
+    """folder/<exercise>.py = the solution with the alias appended."""
+    folder.mkdir(parents=True, exist_ok=True)
+    text = (ROOT / "solutions" / f"{alias.exercise}.py").read_text()
+    (folder / f"{alias.exercise}.py").write_text(text + "\n" + alias.code)
+    return folder

@@ -58,16 +58,20 @@ def test_energy_matches_oracle(learner, seed):
     energy = functools.partial(learner.run, jitted)
     for B, K, d, scale in [(5, 5, 8, 1.0), (16, 9, 4, 3.0), (3, 7, 64, 0.1), (6, 6, 1, 2.0)]:
         phi, psi = reps(seed, B, K, d, scale)
-        want = ORACLE.energy(phi, psi)
-        expect_close("energy", energy(phi, psi), want,
-                     f"(phi {phi.shape}, psi {psi.shape}, entries ~ N(0, {scale}^2), seed {seed})",
-                     rtol=1e-3, atol=1e-3, mistakes={
-                         "+distance (the sign is wrong: F = -||phi - psi||)": -want,
-                         "minus the SQUARED distance (take the square root)": -(want**2 - 1e-6),
-                         "the energy of psi against phi (transposed)": ORACLE.energy(psi, phi).T})
+        got = energy(phi, psi)
+        if gradelib.CHECKING:
+            want = ORACLE.energy(phi, psi)
+            expect_close("energy", got, want,
+                         f"(phi {phi.shape}, psi {psi.shape}, entries ~ N(0, {scale}^2), seed {seed})",
+                         rtol=1e-3, atol=1e-3, mistakes={
+                             "+distance (the sign is wrong: F = -||phi - psi||)": -want,
+                             "minus the SQUARED distance (take the square root)": -(want**2 - 1e-6),
+                             "the energy of psi against phi (transposed)": ORACLE.energy(psi, phi).T})
     phi, _ = reps(seed, 4, 4, 8)          # identical rows: distance 0 on the diagonal
-    expect_close("energy", energy(phi, phi), ORACLE.energy(phi, phi),
-                 "(phi == psi, so the diagonal distances are 0)", rtol=1e-3, atol=1e-3)
+    got = energy(phi, phi)
+    if gradelib.CHECKING:
+        expect_close("energy", got, ORACLE.energy(phi, phi),
+                     "(phi == psi, so the diagonal distances are 0)", rtol=1e-3, atol=1e-3)
 
 
 @pytest.mark.grades("energy", points=1)
@@ -79,8 +83,9 @@ def test_energy_gradient_is_finite_where_distance_is_zero(learner):
            "add the 1e-6 under the square root: -sqrt(max(sq, 0) + 1e-6)")
     phi, psi = reps(4, 5, 6, 8)
     w = jax.random.normal(jax.random.PRNGKey(5), (5, 6))
-    for name, got, want in zip(("phi", "psi"), learner.run(weighted_gradient, phi, psi, w),
-                               weighted_gradient(ORACLE.energy, phi, psi, w)):
+    grads = learner.run(weighted_gradient, phi, psi, w)
+    for name, got, want in zip(("phi", "psi"), grads, weighted_gradient(ORACLE.energy, phi, psi, w)
+                               if gradelib.CHECKING else ()):
         expect_close(f"the gradient of sum(w * energy(phi, psi)) with respect to {name}", got, want,
                      " (phi (5, 8), psi (6, 8), w (5, 6) random)", rtol=1e-3, atol=1e-3)
 
@@ -129,16 +134,19 @@ def test_infonce_matches_oracle(learner, kind):
     for seed, B, scale, penalty in [(0, 5, 3.0, 0.1), (1, 32, 1.0, 0.0), (2, 8, 10.0, 1.0),
                                     (3, 1, 2.0, 0.1), (4, 16, 0.1, 0.5)]:
         logits = logits_of(seed, B, scale)
-        expect_close(f"infonce_loss(logits, kind={kind!r}, logsumexp_penalty={penalty})",
-                     loss(logits, kind, penalty), ORACLE.infonce_loss(logits, kind, penalty),
-                     f" on random non-symmetric ({B}, {B}) logits (seed {seed}, scale {scale})",
-                     rtol=1e-4, atol=1e-4, mistakes=known_mistakes(logits, kind, penalty))
+        got = loss(logits, kind, penalty)
+        if gradelib.CHECKING:
+            expect_close(f"infonce_loss(logits, kind={kind!r}, logsumexp_penalty={penalty})",
+                         got, ORACLE.infonce_loss(logits, kind, penalty),
+                         f" on random non-symmetric ({B}, {B}) logits (seed {seed}, scale {scale})",
+                         rtol=1e-4, atol=1e-4, mistakes=known_mistakes(logits, kind, penalty))
     # the gradient too: a stop_gradient in the wrong place gives the right value, no learning
     logits = logits_of(7, 6)
     got = learner.run(loss_gradient, logits, kind, 0.1)
-    expect_close(f"the gradient of infonce_loss(logits, kind={kind!r}, 0.1) with respect to logits",
-                 got, jax.grad(ORACLE.infonce_loss)(logits, kind, 0.1), " (random (6, 6) logits)",
-                 rtol=1e-3, atol=1e-5)
+    if gradelib.CHECKING:
+        expect_close(f"the gradient of infonce_loss(logits, kind={kind!r}, 0.1) with respect to logits",
+                     got, jax.grad(ORACLE.infonce_loss)(logits, kind, 0.1), " (random (6, 6) logits)",
+                     rtol=1e-3, atol=1e-5)
 
 
 @pytest.mark.grades("infonce_loss", points=1)

@@ -17,7 +17,6 @@ import pytest
 import gradelib
 from gradelib import expect, expect_distribution, expect_shape, fail, jitted, show
 
-ORACLE = gradelib.jitted_oracle()
 SEED = 20260
 
 

@@ -223,15 +223,16 @@ def test_tag_goal_on_random_layouts(learner, variant):
     rng = np.random.default_rng(3)
     pos = tag.sample_layout(rng, env, 256)
     obs = jnp.asarray(tag.observe(env, pos, rng.uniform(-1, 1, pos.shape)))   # (256, N, obs_dim)
-    want = np.asarray(jax.vmap(lambda o: ORACLE.tag_m_g(env, o))(obs))
     got = np.asarray(learner.run(batched_call, obs), np.float64)
-    expect_shape("jax.vmap(tag_goal)(obs)", got, want.shape, f" for {obs.shape} observations")
-    wrong = ~np.isclose(got, want, rtol=1e-4, atol=1e-5).all(1)
-    if wrong.any():
-        i = int(np.nonzero(wrong)[0][0])
-        fail(f"tag_goal on {variant}, random layout {i}: predators at {show(pos[i, :env.num_predators])}, "
-             f"prey at {show(pos[i, env.num_predators])}: expected {show(want[i])}, got {show(got[i])} "
-             f"({int(wrong.sum())} of {len(obs)} layouts are wrong)")
+    if gradelib.CHECKING:
+        want = np.asarray(jax.vmap(lambda o: ORACLE.tag_m_g(env, o))(obs))
+        expect_shape("jax.vmap(tag_goal)(obs)", got, want.shape, f" for {obs.shape} observations")
+        wrong = ~np.isclose(got, want, rtol=1e-4, atol=1e-5).all(1)
+        if wrong.any():
+            i = int(np.nonzero(wrong)[0][0])
+            fail(f"tag_goal on {variant}, random layout {i}: predators at {show(pos[i, :env.num_predators])}, "
+                 f"prey at {show(pos[i, env.num_predators])}: expected {show(want[i])}, got {show(got[i])} "
+                 f"({int(wrong.sum())} of {len(obs)} layouts are wrong)")
 
 
 # ----------------------------------------------------------------------------------------
@@ -335,12 +336,13 @@ def test_smax_goal_on_random_battles(learner, scenario):
     xy = rng.uniform(4, 28, (B, U, 2))
     health = np.where(rng.uniform(size=(B, U)) < 0.3, 0.0, rng.uniform(0.05, 1.0, (B, U)))
     obs = observe_battles(env, xy, health)                                      # (B, N, obs_dim)
-    want = np.asarray(jax.vmap(lambda o: ORACLE.smax_m_g(env, o))(obs))
     got = np.asarray(learner.run(batched_call, obs), np.float64)
-    expect_shape("jax.vmap(smax_goal)(obs)", got, want.shape, f" for {obs.shape} observations")
-    wrong = ~np.isclose(got, want, rtol=1e-4, atol=1e-5).all((1, 2))
-    if wrong.any():
-        i = int(np.nonzero(wrong)[0][0])
-        fail(f"smax_goal on {scenario}, random battle {i} (enemy health fractions "
-             f"{show(health[i, env.num_agents:])}, 0 = dead): expected {show(want[i, :, 0])}, got "
-             f"{show(got[i, :, 0])} ({int(wrong.sum())} of {B} battles are wrong)")
+    if gradelib.CHECKING:
+        want = np.asarray(jax.vmap(lambda o: ORACLE.smax_m_g(env, o))(obs))
+        expect_shape("jax.vmap(smax_goal)(obs)", got, want.shape, f" for {obs.shape} observations")
+        wrong = ~np.isclose(got, want, rtol=1e-4, atol=1e-5).all((1, 2))
+        if wrong.any():
+            i = int(np.nonzero(wrong)[0][0])
+            fail(f"smax_goal on {scenario}, random battle {i} (enemy health fractions "
+                 f"{show(health[i, env.num_agents:])}, 0 = dead): expected {show(want[i, :, 0])}, got "
+                 f"{show(got[i, :, 0])} ({int(wrong.sum())} of {B} battles are wrong)")

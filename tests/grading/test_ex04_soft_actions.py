@@ -117,9 +117,10 @@ def check_gumbel_distribution(draw, tau, seed):
     expect_distribution("gumbel_softmax", np.bincount(hard.argmax(1), minlength=5), jax.nn.softmax(logits),
                         f" (logits {show(logits)}, tau {tau}): the argmax of the sample should be "
                         f"distributed as softmax(logits)", labels=[f"action {i}" for i in range(5)])
-    _, soft_oracle = gumbel_draws(ORACLE.gumbel_softmax, logits, tau, 100, seed + 1)
-    for k in (0, 3):
-        ks(f"gumbel_softmax: soft[:, {k}]", soft[:, k], soft_oracle[:, k], f" (logits {show(logits)}, tau {tau})")
+    if gradelib.CHECKING:
+        _, soft_oracle = gumbel_draws(ORACLE.gumbel_softmax, logits, tau, 100, seed + 1)
+        for k in (0, 3):
+            ks(f"gumbel_softmax: soft[:, {k}]", soft[:, k], soft_oracle[:, k], f" (logits {show(logits)}, tau {tau})")
 
 
 @pytest.mark.grades("gumbel_softmax", points=1)
@@ -171,15 +172,16 @@ def test_head_log_prob_softmax_and_deterministic_action_match_oracle(learner, se
         key = jax.random.PRNGKey(seed)
         inputs = f" (random ({B}, {n}) logits, {mask_name}, seed {seed})"
         got = learner.run(head, key, out, mask, "softmax", deterministic=True)
-        want = ORACLE.discrete_head(key, out, mask, config("softmax"), True)
-        expect_close("discrete_head(...).log_prob", got.log_prob, want.log_prob,
-                     f"{inputs}: log_prob is the exact E_pi[log pi] = sum_a pi(a) log pi(a) of the masked "
-                     f"policy", rtol=1e-4, atol=1e-4)
-        expect_close("discrete_head(..., critic_action 'softmax').critic_action", got.critic_action,
-                     want.critic_action, f"{inputs}: softmax of the masked logits", rtol=1e-4, atol=1e-6)
-        if not np.array_equal(got.action, want.action):
-            fail(f"discrete_head(..., deterministic=True){inputs}: the action should be the argmax of the "
-                 f"masked logits {show(want.action)}, got {show(got.action)}")
+        if gradelib.CHECKING:
+            want = ORACLE.discrete_head(key, out, mask, config("softmax"), True)
+            expect_close("discrete_head(...).log_prob", got.log_prob, want.log_prob,
+                         f"{inputs}: log_prob is the exact E_pi[log pi] = sum_a pi(a) log pi(a) of the masked "
+                         f"policy", rtol=1e-4, atol=1e-4)
+            expect_close("discrete_head(..., critic_action 'softmax').critic_action", got.critic_action,
+                         want.critic_action, f"{inputs}: softmax of the masked logits", rtol=1e-4, atol=1e-6)
+            if not np.array_equal(got.action, want.action):
+                fail(f"discrete_head(..., deterministic=True){inputs}: the action should be the argmax of the "
+                     f"masked logits {show(want.action)}, got {show(got.action)}")
 
 
 @pytest.mark.grades("discrete_head", points=2)
@@ -249,9 +251,10 @@ def check_head_distribution(draw, tau, seed):
     expect_distribution("discrete_head", np.bincount(actions, minlength=5), probs,
                         f" (logits {show(LOGITS)}, mask {show(MASK)}, tau {tau}): actions should follow the "
                         f"masked softmax(logits)", labels=[f"action {i}" for i in range(5)])
-    _, ca_oracle = head_draws(ORACLE.discrete_head, "relaxed", tau, 100, seed + 1)
-    ks("discrete_head: critic_action[:, 0]", ca[:, 0], ca_oracle[:, 0],
-       f" (critic_action 'relaxed', tau = config.tau = {tau}, logits {show(LOGITS)})")
+    if gradelib.CHECKING:
+        _, ca_oracle = head_draws(ORACLE.discrete_head, "relaxed", tau, 100, seed + 1)
+        ks("discrete_head: critic_action[:, 0]", ca[:, 0], ca_oracle[:, 0],
+           f" (critic_action 'relaxed', tau = config.tau = {tau}, logits {show(LOGITS)})")
 
 
 @pytest.mark.grades("discrete_head", points=1)
@@ -303,15 +306,16 @@ def test_actor_loss_and_gradient_match_oracle(learner, mode):
         inputs = (f" (random params and batch of 24, log_alpha {log_alpha}, head discrete_head with "
                   f"critic_action {mode!r}, the same key, seed {seed})")
         got = learner.run(actor_jitted, params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
-        want = ORACLE.actor_loss(params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
-        expect_close("actor_loss(...) loss", got[0], want[0],
-                     f"{inputs}: mean(alpha * log_prob - f(o, critic_action, g))", rtol=1e-4, atol=1e-4)
-        expect_close("actor_loss(...) entropy", got[1], want[1], f"{inputs}: -mean(log_prob)", rtol=1e-4, atol=1e-4)
         grad = learner.run(actor_gradient, params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
-        want_grad = actor_gradient(PLAIN.actor_loss, params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
-        for (path, g), w in zip(jax.tree_util.tree_flatten_with_path(grad)[0], jax.tree.leaves(want_grad)):
-            expect_close(f"the gradient of actor_loss with respect to actor_params{jax.tree_util.keystr(path)}",
-                         g, w, inputs, rtol=1e-3, atol=1e-5)
+        if gradelib.CHECKING:
+            want = ORACLE.actor_loss(params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
+            expect_close("actor_loss(...) loss", got[0], want[0],
+                         f"{inputs}: mean(alpha * log_prob - f(o, critic_action, g))", rtol=1e-4, atol=1e-4)
+            expect_close("actor_loss(...) entropy", got[1], want[1], f"{inputs}: -mean(log_prob)", rtol=1e-4, atol=1e-4)
+            want_grad = actor_gradient(PLAIN.actor_loss, params["actor"], params, key, batch, cfg, PLAIN.discrete_head)
+            for (path, g), w in zip(jax.tree_util.tree_flatten_with_path(grad)[0], jax.tree.leaves(want_grad)):
+                expect_close(f"the gradient of actor_loss with respect to actor_params{jax.tree_util.keystr(path)}",
+                             g, w, inputs, rtol=1e-3, atol=1e-5)
 
 
 @pytest.mark.grades("actor_loss", points=1)

@@ -49,14 +49,15 @@ def test_alpha_loss_and_its_gradient_match_oracle(learner):
         value, (g_log_alpha, _) = learner.run(alpha_value_and_grads, log_alpha, entropy, target)
         alpha, gap = np.exp(log_alpha), entropy - target
         inputs = f" (log_alpha {log_alpha}, entropy {entropy}, target_entropy {target})"
-        want = ORACLE.alpha_loss(jnp.float32(log_alpha), jnp.float32(entropy), target)
-        expect_close("alpha_loss", value, want, f"{inputs}: alpha * (entropy - target)", mistakes={
-            "the gap with the wrong sign, alpha * (target - entropy)": -alpha * gap,
-            "log_alpha * (entropy - target): alpha is exp(log_alpha)": log_alpha * gap})
-        expect_close("the gradient of alpha_loss with respect to log_alpha", g_log_alpha, alpha * gap,
-                     f"{inputs}: descending it must raise alpha when the entropy is below its target",
-                     mistakes={"minus the right gradient: alpha would fall when the entropy is too low": -alpha * gap,
-                               "the gap alone (d/dlog_alpha of log_alpha * gap)": gap})
+        if gradelib.CHECKING:
+            want = ORACLE.alpha_loss(jnp.float32(log_alpha), jnp.float32(entropy), target)
+            expect_close("alpha_loss", value, want, f"{inputs}: alpha * (entropy - target)", mistakes={
+                "the gap with the wrong sign, alpha * (target - entropy)": -alpha * gap,
+                "log_alpha * (entropy - target): alpha is exp(log_alpha)": log_alpha * gap})
+            expect_close("the gradient of alpha_loss with respect to log_alpha", g_log_alpha, alpha * gap,
+                         f"{inputs}: descending it must raise alpha when the entropy is below its target",
+                         mistakes={"minus the right gradient: alpha would fall when the entropy is too low": -alpha * gap,
+                                   "the gap alone (d/dlog_alpha of log_alpha * gap)": gap})
 
 
 @pytest.mark.grades("alpha_loss", points=2)
@@ -162,12 +163,13 @@ def test_update_step_matches_oracle(learner, mode):
         inputs = (f" (random params, a warm Adam state and a batch of 24, log_alpha {log_alpha}, "
                   f"critic_action {mode!r}, the oracle's pieces, seed {seed})")
         params, info = learner.run(stepped, state, batch, key, cfg, pieces())
-        want_state, want_info = ORACLE.update_step(state, batch, key, cfg, pieces())
-        for k in INFO_KEYS:
-            if k in info:
-                expect_close(f"update_step's info[{k!r}]", info[k], want_info[k],
-                             f"{inputs} (taken at the parameters the step starts from)", rtol=1e-4, atol=1e-5)
-        compare_params(params, want_state.params, inputs)
+        if gradelib.CHECKING:
+            want_state, want_info = ORACLE.update_step(state, batch, key, cfg, pieces())
+            for k in INFO_KEYS:
+                if k in info:
+                    expect_close(f"update_step's info[{k!r}]", info[k], want_info[k],
+                                 f"{inputs} (taken at the parameters the step starts from)", rtol=1e-4, atol=1e-5)
+            compare_params(params, want_state.params, inputs)
 
 
 @pytest.mark.grades("update_step", points=2)
@@ -194,10 +196,11 @@ def test_the_actor_moves_by_its_own_loss_only(learner):
             moved = np.abs(leaves(params)[name] - x).max()
             expect(moved < 1e-7, f"update_step{inputs}: the actor's params{name} moved by {moved:.3g}, "
                                  f"but its loss does not depend on them")
-    want_state, _ = ORACLE.update_step(state, batch, key, cfg, pcs)
-    critic = lambda p: {k: v for k, v in p.items() if k in ("phi", "psi")}
-    compare_params(critic(params), critic(want_state.params), inputs + ": the critic must move by its own "
-                   "loss alone, not by the actor's gradient with respect to phi and psi")
+    if gradelib.CHECKING:
+        want_state, _ = ORACLE.update_step(state, batch, key, cfg, pcs)
+        critic = lambda p: {k: v for k, v in p.items() if k in ("phi", "psi")}
+        compare_params(critic(params), critic(want_state.params), inputs + ": the critic must move by its own "
+                       "loss alone, not by the actor's gradient with respect to phi and psi")
 
 
 @pytest.mark.grades("update_step", points=1)
@@ -264,25 +267,27 @@ def test_record_puts_the_team_goal_in_every_row(learner, m_g):
     for seed in (0, 1):
         obs, action, mask, ids = step_rows(seed)
         rows = learner.run(recorded, obs, action, mask, ids, m_g)
-        want = ORACLE.record(obs, action, mask, ids, m_g, None)
-        own = {"each agent's goal from its own observation alone (the team's goal is meant)":
-               np.asarray(obs[..., -2:])} if m_g is team_goal else {}
-        expect_close("record(...).goal", field(rows, "goal"), want.goal,
-                     f" (random (3, 3, 6) observations, the collective goal map {m_g.__name__}: "
-                     f"{m_g.__doc__.split(':')[0].lower()}): every agent's row holds m_g of its env's whole "
-                     f"joint observation", mistakes={
-                         **own, "the goal of env 0 in every env's rows": np.broadcast_to(want.goal[:1], want.goal.shape)})
+        if gradelib.CHECKING:
+            want = ORACLE.record(obs, action, mask, ids, m_g, None)
+            own = {"each agent's goal from its own observation alone (the team's goal is meant)":
+                   np.asarray(obs[..., -2:])} if m_g is team_goal else {}
+            expect_close("record(...).goal", field(rows, "goal"), want.goal,
+                         f" (random (3, 3, 6) observations, the collective goal map {m_g.__name__}: "
+                         f"{m_g.__doc__.split(':')[0].lower()}): every agent's row holds m_g of its env's whole "
+                         f"joint observation", mistakes={
+                             **own, "the goal of env 0 in every env's rows": np.broadcast_to(want.goal[:1], want.goal.shape)})
 
 
 @pytest.mark.grades("record", points=2)
 def test_record_keeps_a_per_agent_goal_per_agent(learner):
     obs, action, mask, ids = step_rows(2)
     rows = learner.run(recorded, obs, action, mask, ids, own_goals)
-    want = ORACLE.record(obs, action, mask, ids, own_goals, None)
-    expect_close("record(...).goal", field(rows, "goal"), want.goal,
-                 " (the per-agent goal map own_goals, (N, obs_dim) -> (N, 2)): agent i's row keeps its own "
-                 "goal, row i of m_g's output", mistakes={
-                     "agent 0's goal in every row": np.broadcast_to(want.goal[:, :1], want.goal.shape)})
+    if gradelib.CHECKING:
+        want = ORACLE.record(obs, action, mask, ids, own_goals, None)
+        expect_close("record(...).goal", field(rows, "goal"), want.goal,
+                     " (the per-agent goal map own_goals, (N, obs_dim) -> (N, 2)): agent i's row keeps its own "
+                     "goal, row i of m_g's output", mistakes={
+                         "agent 0's goal in every row": np.broadcast_to(want.goal[:, :1], want.goal.shape)})
 
 
 @pytest.mark.grades("record", points=2)
@@ -290,19 +295,21 @@ def test_record_stores_what_the_networks_see(learner):
     obs, action, mask, ids = step_rows(3)
     for columns in [(0, 2, 3), (5,)]:
         rows = learner.run(recorded, obs, action, mask, ids, team_goal, columns)
-        want = ORACLE.record(obs, action, mask, ids, team_goal, columns)
-        inputs = f" (columns {columns}, the goal map team_goal reads columns 4 and 5)"
-        expect_close("record(...).obs", field(rows, "obs"), want.obs,
-                     f"{inputs}: the stored observation is obs[..., columns]")
-        expect_close("record(...).goal", field(rows, "goal"), want.goal,
-                     f"{inputs}: m_g reads the WHOLE observation, not the columns the networks see")
+        if gradelib.CHECKING:
+            want = ORACLE.record(obs, action, mask, ids, team_goal, columns)
+            inputs = f" (columns {columns}, the goal map team_goal reads columns 4 and 5)"
+            expect_close("record(...).obs", field(rows, "obs"), want.obs,
+                         f"{inputs}: the stored observation is obs[..., columns]")
+            expect_close("record(...).goal", field(rows, "goal"), want.goal,
+                         f"{inputs}: m_g reads the WHOLE observation, not the columns the networks see")
     rows = learner.run(recorded, obs, action, mask, ids, team_goal)
     for name in ("action", "mask", "episode_id"):
-        want = np.asarray(getattr(ORACLE.record(obs, action, mask, ids, team_goal, None), name))
-        got = np.asarray(field(rows, name))
-        if got.shape != want.shape or not np.allclose(got.astype(np.float64), want.astype(np.float64)):
-            fail(f"record(...).{name}: expected {show(want[:1])} ... (the critic action and the mask "
-                 f"as given, the env's episode id in each of its agents' rows), got {show(got[:1])} ...")
+        if gradelib.CHECKING:
+            want = np.asarray(getattr(ORACLE.record(obs, action, mask, ids, team_goal, None), name))
+            got = np.asarray(field(rows, name))
+            if got.shape != want.shape or not np.allclose(got.astype(np.float64), want.astype(np.float64)):
+                fail(f"record(...).{name}: expected {show(want[:1])} ... (the critic action and the mask "
+                     f"as given, the env's episode id in each of its agents' rows), got {show(got[:1])} ...")
 
 
 @pytest.mark.grades("record", points=1)

@@ -3,7 +3,8 @@
 The zip holds, at its root, setup.sh and run_autograder (Gradescope's autograder
 specification), constraints.txt (the exact versions installed here, which the grader's
 thresholds were measured with), and the grading tree: minicrl/, tests/grading's grader and
-its five test files, and pyproject.toml. It holds no solutions/ and none of the grader's
+its five test files and similarity report, the lessons' notebooks (whose functions the
+report compares with), and pyproject.toml. It holds no solutions/ and none of the grader's
 fixtures of correct or mutated answers: the oracle is minicrl itself.
 """
 import importlib.metadata as metadata
@@ -17,7 +18,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[3]
 HERE = pathlib.Path(__file__).parent
 # what the grader imports; their dependencies are pinned too
 NEEDED = ["jax", "jaxlib", "optax", "numpy", "pymunk", "matplotlib", "pytest", "pytest-timeout"]
-GRADER = ["tests/grading/conftest.py", "tests/grading/gradelib.py",
+GRADER = ["tests/grading/conftest.py", "tests/grading/gradelib.py", "tests/grading/similarity.py",
           *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "tests/grading").glob("test_ex*.py"))]
 
 
@@ -40,6 +41,7 @@ def pinned(names):
 def files():
     yield from sorted(p for p in (ROOT / "minicrl").rglob("*.py"))
     yield from (ROOT / f for f in GRADER)
+    yield from sorted((ROOT / "notebooks").glob("[0-9]*.ipynb"))      # the lessons, for similarity.py
     yield ROOT / "pyproject.toml"
 
 
@@ -56,7 +58,7 @@ def main(out=ROOT / "dist" / "autograder.zip", timeout_s=600):
         for path in files():
             z.write(path, path.relative_to(ROOT))
     print(f"wrote {out} ({out.stat().st_size // 1024} KB): setup.sh, run_autograder, constraints.txt, "
-          f"minicrl/, {len(GRADER)} grader files; no solutions/, no fixtures. Set the assignment's "
+          f"minicrl/, {len(GRADER)} grader files, the lessons; no solutions/, no fixtures. Set the assignment's "
           f"timeout on Gradescope to {timeout_s} s (make autograder TIMEOUT=...)")
 
 
