@@ -10,14 +10,14 @@ STAMP  := $(VENV)/.installed-stamp
 JAX_PLATFORMS ?= cpu
 RUN    := MPLBACKEND=Agg JAX_PLATFORMS=$(JAX_PLATFORMS)
 
-.PHONY: install demo test lab bench figures clean workspace grade handout autograder
+.PHONY: install demo test lab bench figures clean workspace grade handout autograder site
 
 install: $(STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[test]"
+	$(PY) -m pip install --quiet -e ".[test,site]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -34,7 +34,7 @@ TEST_XLA     := JAX_DISABLE_MOST_OPTIMIZATIONS=1 XLA_FLAGS=--xla_cpu_use_fusion_
                 JAX_COMPILATION_CACHE_DIR=$(CURDIR)/.pytest_cache/xla JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=0.2
 
 test: $(STAMP)
-	rm -rf .pytest_cache/xla
+	rm -rf .pytest_cache/xla .pytest_cache/site
 	MPLBACKEND=Agg JAX_PLATFORMS=cpu MINICRL_FAST=1 $(TEST_XLA) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15 --ignore=tests/grading
 
 lab: $(STAMP)
@@ -46,8 +46,13 @@ bench: $(STAMP)
 figures: $(STAMP)
 	$(RUN) $(PY) benchmarks/figures.py --out docs/front.png
 
+# The course as a website in site/: the lessons executed in full mode (cached in .cache/site/,
+# so a rebuild executes only the lessons whose notebook, minicrl/ or results files changed).
+site: $(STAMP)
+	$(RUN) $(PY) docs/build.py
+
 clean:
-	rm -rf runs .pytest_cache
+	rm -rf runs .pytest_cache site
 
 # Exercises: a learner works in workspace/ (git-ignored, never overwritten) and grades it there.
 WORKSPACE := workspace

@@ -8,6 +8,9 @@ __all__ = ["Config", "evaluate", "load", "make_env", "make_train", "results_file
 
 
 def results_file(name):
-    """The path of a committed measurement, benchmarks/results/<name>, in the checkout this
-    package was imported from, whatever the working folder (the lessons read them)."""
-    return pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "results" / name
+    """The path of a committed measurement, benchmarks/results/<name>, whatever the working
+    folder (the lessons read them): in the checkout this package was imported from, or, when
+    it was installed from a wheel, the copy the wheel carries (pyproject.toml's package data)."""
+    here = pathlib.Path(__file__).resolve().parent
+    checkout = here.parent / "benchmarks" / "results" / name
+    return checkout if checkout.exists() else here / "results" / name

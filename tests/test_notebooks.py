@@ -13,9 +13,30 @@ from gradelib import CHILD_ENV, EXERCISES  # noqa: E402  the grader's compile se
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path, monkeypatch):
-    run_notebook(path, path.parent, monkeypatch)
+sys.path.insert(0, str(ROOT / "docs"))
+import build as site  # noqa: E402  docs/build.py, the course website's builder
+# The lessons' executed copies are kept for tests/test_site.py, which builds the site from them
+# instead of executing the lessons again: so the lessons and the site test share one worker.
+SITE_CACHE = ROOT / ".pytest_cache" / "site"
+LESSON = pytest.mark.xdist_group("lessons")
+
+
+@pytest.mark.parametrize("path", [pytest.param(p, marks=LESSON if p in site.LESSONS else ()) for p in NOTEBOOKS],
+                         ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_runs(path, monkeypatch, request):
+    if path in site.LESSONS:
+        compile_env = {name: os.environ.get(name, value) for name, value in CHILD_ENV.items()}
+        site.executed(path, fast=True, cache=SITE_CACHE, fresh=True, env=compile_env)
+        executed_here(request.config).add(path.stem)
+    else:
+        run_notebook(path, path.parent, monkeypatch)
+
+
+def executed_here(config):
+    """The lessons this test session executed (tests/test_site.py reads it)."""
+    if not hasattr(config, "minicrl_lessons_executed"):
+        config.minicrl_lessons_executed = set()
+    return config.minicrl_lessons_executed
 
 
 def run_notebook(path, folder, monkeypatch, env=None):
