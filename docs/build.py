@@ -121,10 +121,10 @@ def page_name(path):
     return None
 
 
-def rewrite_links(text, source, files, html=False):
+def rewrite_links(text, source, files):
     """Markdown links relative to `source` (a repository file) made relative to the site root:
-    to a page where the target is one, else to a copy under repo/ (added to `files`). html:
-    name pages by their .html (in notebooks, whose links MkDocs does not rewrite)."""
+    to a page's .html where the target is one (MkDocs does not rewrite a notebook's links),
+    else to a copy under repo/ (added to `files`)."""
     def fix(match):
         label, target = match.group(1), match.group(2)
         if re.match(r"[a-z]+:|#|/", target):
@@ -142,7 +142,7 @@ def rewrite_links(text, source, files, html=False):
         if page is None:
             files.add(path)
             page = f"repo/{path.relative_to(ROOT)}"
-        elif html:
+        else:
             page = str(pathlib.Path(page).with_suffix(".html"))
         return f"[{label}]({page}{'#' + anchor if anchor else ''})"
     return re.sub(r"(?<!!)\[([^\]]+)\]\(([^)\s]+)\)", fix, text)
@@ -176,18 +176,19 @@ def notebook_page(executed_copy, original, files):
     nb = json.loads(executed_copy.read_text())
     for cell in nb["cells"]:
         if cell["cell_type"] == "markdown":
-            text = rewrite_links("".join(cell["source"]), original, files, html=True)
+            text = rewrite_links("".join(cell["source"]), original, files)
             cell["source"] = embed_images(text, original, files)
-    nb["cells"].append({"cell_type": "markdown", "metadata": {}, "source": source_line(original, files)})
+    nb["cells"].append({"cell_type": "markdown", "id": "minicrl-source", "metadata": {}, "source": source_line(original, files)})
     return json.dumps(nb)
 
 
 def demos_text():
     """The README's lecture demos, with the GIFs it shows at its top."""
     readme = (ROOT / "README.md").read_text()
-    gifs = "\n".join(l for l in readme.splitlines()[:20] if l.startswith("![") or l.startswith("*"))
+    top = readme.split("\n## ", 1)[0]
+    pictures = top[top.index("!["):]                   # the GIFs and figure with their captions
     section = readme.split("### Demos for a lecture", 1)[1].split("\n## ", 1)[0]
-    return f"# Demos for a lecture\n\n{gifs}\n{section}"
+    return f"# Demos for a lecture\n\n{pictures}\n{section}"
 
 
 def stub_text(path):
@@ -197,24 +198,35 @@ def stub_text(path):
             f"```python\n{path.read_text()}```\n")
 
 
+def course_order():
+    """Lesson and exercise names in the order of notebooks/README.md's plan (first mention)."""
+    plan = (ROOT / "notebooks" / "README.md").read_text().split("## The plan", 1)[1].split("\n## ", 1)[0]
+    names = re.findall(r"^\|\s*\d+\s*\|[^|`]*`((?:ex)?\d\d_\w+)`", plan, re.M)
+    known = [nb.stem for nb in LESSONS] + [ex.stem for ex in EXERCISES]
+    return [n for n in dict.fromkeys(names) if n in known] + [n for n in known if n not in names]
+
+
 def write_pages(staging, lessons, files):
     """Every page into staging/; returns MkDocs' nav, in the course's order."""
     staging.mkdir(parents=True)
-    nav = [{"The course": "index.md"}]
-    (staging / "index.md").write_text(markdown_page(ROOT / "notebooks" / "README.md", files))
-    lesson_nav = []
-    for original, copy in lessons:
-        (staging / original.name).write_text(notebook_page(copy, original, files))
-        lesson_nav.append({original.stem.replace("_", " "): original.name})
-    nav.append({"Lessons": lesson_nav})
-    exercise_nav = [{"How to work": "exercises.md"}]
+    plan = (ROOT / "notebooks" / "README.md").read_text()
+    known = set(course_order())      # the plan's names become links to their pages
+    plan = re.sub(r"`((?:ex)?\d\d_\w+)`", lambda m: f"[`{m[1]}`]({m[1]}.html)" if m[1] in known else m[0], plan)
+    (staging / "index.md").write_text(markdown_page(ROOT / "notebooks" / "README.md", files, plan))
     (staging / "exercises.md").write_text(markdown_page(ROOT / "exercises" / "README.md", files))
-    for stub in EXERCISES:
-        companion = ROOT / "notebooks" / f"{stub.stem}.ipynb"
-        (staging / companion.name).write_text(notebook_page(companion, companion, files))
-        (staging / page_name(stub)).write_text(markdown_page(stub, files, stub_text(stub)))
-        exercise_nav.append({stub.stem: [{"companion notebook": companion.name}, {"stub": page_name(stub)}]})
-    nav.append({"Exercises": exercise_nav})
+    copies = {original.stem: copy for original, copy in lessons}
+    course = []
+    for name in course_order():
+        notebook = ROOT / "notebooks" / f"{name}.ipynb"
+        # a lesson with its outputs; an exercise's companion as committed, and its stub
+        (staging / notebook.name).write_text(notebook_page(copies.get(name, notebook), notebook, files))
+        if name in copies:
+            course.append({name.replace("_", " "): notebook.name})
+        else:
+            stub = ROOT / "exercises" / f"{name}.py"
+            (staging / page_name(stub)).write_text(markdown_page(stub, files, stub_text(stub)))
+            course.append({f"exercise {name}": [{"companion notebook": notebook.name}, {"stub": page_name(stub)}]})
+    nav = [{"The course": "index.md"}, {"Lessons and exercises": course}, {"How to do the exercises": "exercises.md"}]
     for title, path, text in [("Paper to code", ROOT / "docs" / "paper_to_code.md", None),
                               ("Benchmark report", ROOT / "benchmarks" / "README.md", None),
                               ("Demos", ROOT / "README.md", demos_text())]:
@@ -286,14 +298,16 @@ def build(out=ROOT / "site", fast=False, cache=CACHE, jobs=1, log=print):
     import mkdocs.config
     import yaml
     start, ran = time.monotonic(), {}
+    def timed(notebook):
+        began = time.monotonic()
+        return (*executed(notebook, fast, cache), time.monotonic() - began)
+
     with concurrent.futures.ThreadPoolExecutor(max(1, jobs)) as pool:
-        futures = {pool.submit(executed, nb, fast, cache): nb for nb in LESSONS}
         lessons = []
-        for future, nb in futures.items():
-            copy, now = future.result()
+        for nb, (copy, now, seconds) in zip(LESSONS, pool.map(timed, LESSONS)):
             ran[nb.stem] = now
             lessons.append((nb, copy))
-            log(f"{nb.stem}: {'executed' if now else 'from the cache'} ({copy.relative_to(cache.parent) if copy.is_relative_to(cache.parent) else copy})")
+            log(f"{nb.stem}: " + (f"executed in {seconds:.0f} s" if now else "from the cache") + f" ({copy})")
     with tempfile.TemporaryDirectory() as tmp:
         staging, files = pathlib.Path(tmp) / "pages", set()
         nav = write_pages(staging, lessons, files)
