@@ -178,7 +178,8 @@ def notebook_page(executed_copy, original, files):
         if cell["cell_type"] == "markdown":
             text = rewrite_links("".join(cell["source"]), original, files)
             cell["source"] = embed_images(text, original, files)
-    nb["cells"].append({"cell_type": "markdown", "id": "minicrl-source", "metadata": {}, "source": source_line(original, files)})
+    nb["cells"].append({"cell_type": "markdown", "id": "minicrl-source", "metadata": {},
+                        "source": source_line(original, files)})
     return json.dumps(nb)
 
 
@@ -194,7 +195,7 @@ def demos_text():
 def stub_text(path):
     """An exercise's stub file as a page: what to write, in its own words and signatures."""
     return (f"# {path.stem}: the stub\n\nThe file you fill in (`make workspace` copies it to "
-            f"`workspace/`). Its companion notebook is [{path.stem}.ipynb]({path.stem}.ipynb).\n\n"
+            f"`workspace/`). Its companion notebook is [{path.stem}]({path.stem}.html).\n\n"
             f"```python\n{path.read_text()}```\n")
 
 
@@ -273,12 +274,12 @@ def copy_mathjax(out):
 
 
 # matplotlib's to_jshtml player takes its buttons' icons from Font Awesome on a CDN; these
-# glyphs of the page's own font stand in for them, so the player works offline.
+# characters, which every font has, stand in for them, so the player works offline.
 PLAYER_CDN = re.compile(r'<link[^>]*https://maxcdn\.bootstrapcdn\.com/font-awesome/[^>]*>')
 PLAYER_CSS = """.fa { font-style: normal; }
-.fa-fast-backward:before { content: "\\23EE"; } .fa-step-backward:before { content: "\\23F4"; }
-.fa-play:before { content: "\\25B6"; } .fa-pause:before { content: "\\23F8"; }
-.fa-step-forward:before { content: "\\23F5"; } .fa-fast-forward:before { content: "\\23ED"; }
+.fa-fast-backward:before { content: "\\00AB"; } .fa-step-backward:before { content: "\\2039"; }
+.fa-play:before { content: "\\25B6"; } .fa-pause:before { content: "||"; }
+.fa-step-forward:before { content: "\\203A"; } .fa-fast-forward:before { content: "\\00BB"; }
 .fa-minus:before { content: "\\2212"; } .fa-plus:before { content: "+"; }
 .fa-flip-horizontal { display: inline-block; transform: scaleX(-1); }
 """

@@ -51,8 +51,9 @@ def parse(page):
     return parser
 
 
-def problems(out):
-    """What is wrong with a built site, one line each (empty: nothing)."""
+def problems(out, fast=True, cache=SITE_CACHE):
+    """What is wrong with a built site, one line each (empty: nothing). fast, cache: where the
+    lessons' executed copies are, whose figures the pages must show."""
     found = []
     pages = {p.name for p in out.glob("*.html")}
     expected = {"index.html", "exercises.html", "paper_to_code.html", "benchmarks.html", "demos.html",
@@ -77,7 +78,7 @@ def problems(out):
             if not target.is_relative_to(out.resolve()) or not target.exists():
                 found.append(f"{page.name}: broken link {url}")
         if page.stem in {nb.stem for nb in site.LESSONS}:
-            figures = figures_in(page.stem)
+            figures = figures_in(page.stem, fast, cache)
             if links.images < figures:
                 found.append(f"{page.name} shows {links.images} images, its notebook has {figures} figures")
             animations = (ROOT / "notebooks" / f"{page.stem}.ipynb").read_text().count("to_jshtml")
@@ -86,9 +87,9 @@ def problems(out):
     return found
 
 
-def figures_in(stem):
+def figures_in(stem, fast=True, cache=SITE_CACHE):
     """The image outputs of a lesson's executed copy."""
-    copy = site.cached_path(ROOT / "notebooks" / f"{stem}.ipynb", True, SITE_CACHE)
+    copy = site.cached_path(ROOT / "notebooks" / f"{stem}.ipynb", fast, cache)
     cells = json.loads(copy.read_text())["cells"] if copy.exists() else []
     return sum("image/png" in o.get("data", {}) for c in cells for o in c.get("outputs", []))
 
@@ -130,6 +131,7 @@ def test_a_page_without_its_figures_or_with_a_broken_link_fails(built, tmp_path)
 # Headless Chromium, the network blocked
 # ----------------------------------------------------------------------------------------
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+HEIGHT = 1800          # the screenshots' height in pixels
 # Run in the page after it loaded: what MathJax, the figures and the animation player drew.
 PROBE = """<script>
 window.addEventListener("load", function () {
@@ -172,7 +174,7 @@ def chromium(*args, profile):
     cmd = [CHROMIUM, "--headless", "--disable-gpu", "--no-first-run", "--disable-background-networking",
            "--disable-component-update", "--disable-sync", "--disable-quic", f"--user-data-dir={profile}",
            "--proxy-server=http://127.0.0.1:9", "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
-           "--virtual-time-budget=30000", "--window-size=1280,1800", *args]
+           "--virtual-time-budget=30000", f"--window-size=1280,{HEIGHT}", *args]
     if os.geteuid() == 0:
         cmd.insert(1, "--no-sandbox")
     return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
