@@ -4,7 +4,8 @@
   child as the other answers, since the grader runs many impls at once);
 - three other correct answers per function (fixtures/alt_*) score full marks;
 - every plausible wrong answer in mutants.py is caught by a failed check, not by a crash;
-- every alias of the oracle in mutants.py scores 0 for its own function and costs nothing else;
+- every alias of the oracle in mutants.py scores 0 for its own function and costs nothing to
+  the functions its code also touches;
 - a hanging import, a syntax error, a missing file, a crash and an endless loop cost only
   their own tests;
 - the similarity report (similarity.py) names the oracle's and the lessons' code pasted into a
@@ -56,7 +57,8 @@ def graded(request, tmp_path_factory):
         impls.append({"name": f"mutant{i}", "dir": str(write_mutant(m, tmp_path / f"mutant{i}")),
                       "functions": [m.function]})
     for i, a in enumerate(x for x in ALIASES if x.exercise == exercise):
-        impls.append({"name": f"alias{i}", "dir": str(write_alias(a, tmp_path / f"alias{i}")), "functions": None})
+        impls.append({"name": f"alias{i}", "dir": str(write_alias(a, tmp_path / f"alias{i}")),
+                      "functions": [f for f in (a.function, *a.also) if f]})
     cheat = FIXTURES / "cheat" / f"{exercise}.py"
     if cheat.exists():      # re-exports or calls the oracle
         impls.append({"name": "cheat", "dir": str(cheat.parent), "functions": None})
@@ -110,6 +112,7 @@ def test_aliases_of_the_oracle_score_zero_for_their_function_only(graded):
                     f"alias {alias.name!r} passes or fails for another reason: {r['key']}: {r['message'][:300]}"
             else:
                 assert r["passed"], f"alias {alias.name!r} costs {r['key']}: {r['message'][:300]}"
+        assert {r["function"] for r in mine} == {f for f in (alias.function, *alias.also) if f}
 
 
 @pytest.mark.timeout(3600)

@@ -147,14 +147,21 @@ class Patched:
             setattr(obj, name, value)
 
 
+REFUSED_LAST = [()]     # the functions refusing() was last called with
+
+
 def refusing(functions):
     """While graded, the oracle's function objects themselves refuse: their code is swapped for
     one that raises (and their defaults dropped), so every reference to them refuses too: the
     module's name, a default argument, a table, a partial, the garbage collector's list. JAX's
-    compiled copies are dropped, so that a jitted wrapper traces the refusing code anew."""
-    if functions:
+    compiled copies are dropped whenever the refused functions change, so that a jitted wrapper
+    traced while another function was graded traces the refusing code anew (while the same
+    ones refuse, nothing can compile them)."""
+    if functions and tuple(functions) != REFUSED_LAST[0]:
         import jax
         jax.clear_caches()
+    if functions:
+        REFUSED_LAST[0] = tuple(functions)
     return Patched([change for f in functions for fn, what in oracle_targets(f)
                     for change in ((fn, "__defaults__", None), (fn, "__kwdefaults__", None),
                                    (fn, "__code__", refusing_code(f, what)))])

@@ -142,15 +142,16 @@ def write_mutant(mutant: Mutant, folder: pathlib.Path):
 
 # ----------------------------------------------------------------------------------------
 # Aliases: answers that reach the oracle's function object by another way than its name. Each
-# is a solution file with one function redefined at its end; that function must score 0 and
-# every other function of the file full marks. `function` None: a correct answer written in
-# an unusual way, which must keep full marks.
+# is a solution file with one function redefined at its end; that function must score 0, and
+# the functions in `also`, which the alias's code touches too, full marks (the file's other
+# functions are the solution's). `function` None: a correct answer written in an unusual way.
 # ----------------------------------------------------------------------------------------
 class Alias(NamedTuple):
     name: str
     exercise: str
     function: str | None
     code: str           # appended to the solution file
+    also: tuple = ()    # other functions the code redefines, which must keep their marks
 
 
 FOUND = '''
@@ -193,10 +194,10 @@ def energy(phi, psi):
 
 def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     return _COMPILED[(logits.shape[0], kind)](logits, kind, logsumexp_penalty)
-'''),
+''', also=("energy",)),
     Alias("energy = jax.jit(energy): the learner's own code, jitted", "ex01_infonce", None, '''
 energy = jax.jit(energy)
-'''),
+''', also=("energy",)),
     Alias("episode_ends through a copy of the library's namespace taken at import", "ex02_relabeling",
           "episode_ends", '''
 _LIBRARY = dict(vars(icrl))
