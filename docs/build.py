@@ -73,6 +73,7 @@ def execute(notebook, fast, folder=None, env=None, timeout=1800):
     """Run a notebook top to bottom in a fresh kernel; the executed notebook (nbformat)."""
     import nbclient
     import nbformat
+    # the kernel imports this checkout's minicrl, whatever else is installed
     pythonpath = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
     settings = {"MINICRL_FAST": "1" if fast else "0", "MPLBACKEND": INLINE, "JAX_PLATFORMS": "cpu",
                 "PYTHONPATH": pythonpath, **(env or {})}

@@ -23,13 +23,12 @@ LESSON = pytest.mark.xdist_group("lessons")
 
 @pytest.mark.parametrize("path", [pytest.param(p, marks=LESSON if p in site.LESSONS else ()) for p in NOTEBOOKS],
                          ids=[p.stem for p in NOTEBOOKS])
-def test_notebook_runs(path, monkeypatch, request):
+def test_notebook_runs(path, request):
     if path in site.LESSONS:
-        compile_env = {name: os.environ.get(name, value) for name, value in CHILD_ENV.items()}
-        site.executed(path, fast=True, cache=SITE_CACHE, fresh=True, env=compile_env)
+        site.executed(path, fast=True, cache=SITE_CACHE, fresh=True, env=fast_env())
         executed_here(request.config).add(path.stem)
     else:
-        run_notebook(path, path.parent, monkeypatch)
+        run_notebook(path, path.parent)
 
 
 def executed_here(config):
@@ -39,23 +38,17 @@ def executed_here(config):
     return config.minicrl_lessons_executed
 
 
-def run_notebook(path, folder, monkeypatch, env=None):
-    """Execute a notebook in fast mode with `folder` as its working folder; the executed notebook."""
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    # The kernel imports this checkout's minicrl, whatever else is installed.
-    pythonpath = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
-    # Fast mode's tiny runs are mostly XLA compiling: the grader's settings make that cheaper
-    # (make test sets the same for the whole suite). Settings already in the environment win.
-    compile_env = {name: os.environ.get(name, value) for name, value in CHILD_ENV.items()}
-    for name, value in {"MINICRL_FAST": "1", "MPLBACKEND": "Agg", "JAX_PLATFORMS": "cpu",
-                        **compile_env, "PYTHONPATH": pythonpath, **(env or {})}.items():
-        monkeypatch.setenv(name, value)
-    notebook = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
-                                     resources={"metadata": {"path": str(folder)}})
-    client.execute()
-    return notebook
+def fast_env(extra=None):
+    """Fast mode's tiny runs are mostly XLA compiling: the grader's settings make that cheaper
+    (make test sets the same for the whole suite). Settings already in the environment win."""
+    return {**{name: os.environ.get(name, value) for name, value in CHILD_ENV.items()}, **(extra or {})}
+
+
+def run_notebook(path, folder, env=None):
+    """Execute a notebook in fast mode with `folder` as its working folder, its figures not
+    drawn (Agg); the executed notebook."""
+    return site.execute(path, fast=True, folder=folder, env=fast_env({"MPLBACKEND": "Agg", **(env or {})}),
+                        timeout=300)
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
@@ -76,21 +69,20 @@ def test_notebook_code_fits_a_laptop_window(path):
                       "reflow them to fit a laptop-width JupyterLab cell")
 
 
-def test_a_results_reading_notebook_runs_from_the_repository_root(monkeypatch):
+def test_a_results_reading_notebook_runs_from_the_repository_root():
     """Lessons find benchmarks/results/ through minicrl.results_file, never '../': notebook 06
     reads smax.json and the cause study's files, here with the repository root as its folder."""
-    run_notebook(ROOT / "notebooks" / "06_smax_lite.ipynb", ROOT, monkeypatch)
+    run_notebook(ROOT / "notebooks" / "06_smax_lite.ipynb", ROOT)
 
 
 COMPANIONS = [p for p in NOTEBOOKS if p.stem in EXERCISES]   # exNN_*.ipynb, one per exercise
 
 
 @pytest.mark.parametrize("path", COMPANIONS, ids=[p.stem for p in COMPANIONS])
-def test_exercise_try_it_cells_accept_the_solutions(path, monkeypatch):
+def test_exercise_try_it_cells_accept_the_solutions(path):
     """A companion notebook's try-it checks run on solutions/ and print ok for every graded
     function: no check fails correct code (on the shipped stubs they print "not written yet")."""
-    notebook = run_notebook(path, ROOT / "notebooks", monkeypatch,
-                            env={"MINICRL_EXERCISES": str(ROOT / "solutions")})
+    notebook = run_notebook(path, ROOT / "notebooks", env={"MINICRL_EXERCISES": str(ROOT / "solutions")})
     printed = "".join(o.get("text", "") for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", []))
     for function in EXERCISES[path.stem]:
         assert f"{function}: ok" in printed, f"the try-it cell of {function} did not accept the solution:\n{printed}"

@@ -160,7 +160,6 @@ def refusing(functions):
     if functions and tuple(functions) != REFUSED_LAST[0]:
         import jax
         jax.clear_caches()
-    if functions:
         REFUSED_LAST[0] = tuple(functions)
     return Patched([change for f in functions for fn, what in oracle_targets(f)
                     for change in ((fn, "__defaults__", None), (fn, "__kwdefaults__", None),
