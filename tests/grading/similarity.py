@@ -16,7 +16,7 @@ import json
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
-MIN_STATEMENTS = 4     # the false alarms this lets through: tests/grading/README.md
+MIN_STATEMENTS = 4     # shorter answers are written alike by everyone (false alarms: tests/grading/README.md)
 
 
 class Normalise(ast.NodeTransformer):
