@@ -13,9 +13,9 @@ No reward is used anywhere. The pieces, in the order of the algorithm box:
     7. buffer      init_buffer, add_to_buffer, sample_batch
     8. the loop    record, collect, update_epoch, epoch, make_train -> train(key), train_seeds
 
-The machinery around the loop (seeds, host envs, the time budget, the progress line, metrics,
-saving) is minicrl/runner.py; each env's settings are minicrl/presets.py. Shapes: B = batch,
-d = representation size, T = time, C = columns (env x agent), E = envs, N = agents per env.
+The machinery around the loop (seeds, host envs, the budget, the progress line, metrics, saving) is
+runner.py; each env's settings are presets.py. Shapes: B = batch, d = representation size, T = time,
+C = columns (env x agent), E = envs, N = agents per env.
 """
 from __future__ import annotations
 
@@ -26,7 +26,6 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 import optax
 
 from minicrl import runner
@@ -37,8 +36,7 @@ from minicrl.runner import load, save  # noqa: F401  re-exported: icrl.save(path
 
 @dataclasses.dataclass(frozen=True)
 class Config(runner.RunConfig):
-    """ICRL's settings, after the run's (runner.RunConfig: env, seed, num_envs, unroll_length, num_epochs,
-    hidden, obs_columns, eval_envs, eval_every, max_seconds, verbose). The defaults learn a grid task."""
+    """ICRL's settings, after the run's (runner.RunConfig). The defaults learn a grid task."""
     updates_per_epoch: int = 16     # gradient steps per epoch, after each collection
     batch_size: int = 256           # positive pairs per InfoNCE batch (the paper: 256)
     gamma: float = 0.9              # discount of the occupancy the critic learns (paper: 0.99)
@@ -56,10 +54,9 @@ class Config(runner.RunConfig):
 
 def check_config(config: Config) -> None:
     """Turn the usual mistakes into one sentence each, before any JAX trace."""
-    counts = ("updates_per_epoch", "batch_size", "min_replay", "max_replay", "repr_dim")
-    runner.check_fields(config, {**dict.fromkeys(counts, "count"), "lr": "> 0", "tau": "> 0", "gamma": "(0, 1)",
-                                 "loss_kind": LOSS_KINDS, "sample_rows": tuple(SAMPLERS),
-                                 "critic_action": CRITIC_ACTIONS})
+    counts = dict.fromkeys(("updates_per_epoch", "batch_size", "min_replay", "max_replay", "repr_dim"), "count")
+    runner.check_fields(config, {**counts, "lr": "> 0", "tau": "> 0", "gamma": "(0, 1)", "loss_kind": LOSS_KINDS,
+                                 "sample_rows": tuple(SAMPLERS), "critic_action": CRITIC_ACTIONS})
     for name in ("unroll_length", "min_replay"):
         if getattr(config, name) > config.max_replay:
             raise ValueError(f"{name} ({getattr(config, name)}) exceeds max_replay ({config.max_replay})")
@@ -92,11 +89,9 @@ def mlp(layers, x):
 
 
 def init_params(key, obs_dim, action_spec, goal_dim, config: Config):
-    """phi(o, a), psi(g), the actor pi(. | o, g) and log alpha; all agents share them.
-
-    action_spec.kind is "discrete" (the actor outputs `size` logits, the critic sees a soft
-    action of `size` entries) or "continuous" (mean and log std of `size` dimensions).
-    """
+    """phi(o, a), psi(g), the actor pi(. | o, g) and log alpha; all agents share them. A "discrete"
+    action_spec: `size` logits, the critic sees a soft action of `size` entries; "continuous": a mean
+    and a log std of `size` dimensions."""
     k_phi, k_psi, k_actor = jax.random.split(key, 3)
     hidden, action_dim = tuple(config.hidden), action_spec.size
     actor_out = action_dim if action_spec.kind == "discrete" else 2 * action_dim
@@ -120,13 +115,10 @@ def psi(params, goal):
 
 
 def energy(phi, psi):
-    """All pairs F[i, j] = -||phi_i - psi_j||_2. phi: (B, d), psi: (K, d) -> (B, K).
+    """All pairs F[i, j] = -||phi_i - psi_j||_2 of the representations phi: (B, d), psi: (K, d) -> (B, K).
 
-    phi and psi here are the representations (arrays), the outputs of phi() and psi().
-
-    The squared distance is computed as |a|^2 + |b|^2 - 2 a.b (one matmul, no (B, K, d)
-    tensor); the epsilon keeps sqrt differentiable where a distance is exactly zero.
-    """
+    The squared distance is |a|^2 + |b|^2 - 2 a.b (one matmul, no (B, K, d) tensor); the epsilon
+    keeps sqrt differentiable where a distance is exactly zero."""
     if phi.ndim != 2 or psi.ndim != 2 or phi.shape[1] != psi.shape[1]:
         raise ValueError(f"energy expects phi (B, d) and psi (K, d), got {phi.shape} and {psi.shape}")
     sq = (phi**2).sum(1)[:, None] + (psi**2).sum(1)[None, :] - 2.0 * phi @ psi.T
@@ -156,9 +148,8 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
     (c(o, a)) and the symmetric loss overall. The penalty pins each row's logsumexp near 0 (so
     c ~ -log B). The paper's Eq. 7 adds the row and column logsumexps with coefficient 0.01, its
     hyperparameter table says 0.1, its code (like JaxGCRL) squares the row logsumexp with 0.1: we
-    follow the code, since a plain logsumexp is unbounded below. Means, not sums, so a learning
-    rate carries over between batch sizes.
-    """
+    follow the code, since a plain logsumexp is unbounded below. Means, not sums, so a learning rate
+    carries over between batch sizes."""
     if logits.ndim != 2 or logits.shape[0] != logits.shape[1]:
         raise ValueError(f"infonce_loss expects a square (B, B) logits matrix, got shape {logits.shape}")
     if kind not in LOSS_KINDS:
@@ -174,15 +165,12 @@ def infonce_loss(logits, kind="symmetric", logsumexp_penalty=0.1):
 # ---- 4. Hindsight relabeling: the positive goal of step t is the goal achieved at t + Delta ----
 def episode_ends(episode_id):
     """Last time index of the episode each step belongs to. episode_id: (T, B) -> (T, B).
-
-    An episode is a run of equal ids in one column; the buffer's end also ends it.
-    """
+    An episode is a run of equal ids in one column; the buffer's end also ends it."""
     T, B = episode_id.shape
     same_as_next = episode_id[:-1] == episode_id[1:]        # (T-1, B)
 
     def back(end_next, xs):                                 # walk backwards in time
-        t, same = xs
-        end = jnp.where(same, end_next, t)
+        end = jnp.where(xs[1], end_next, xs[0])             # xs: (t, same as the next step)
         return end, end
 
     last = jnp.full((B,), T - 1)
@@ -192,11 +180,9 @@ def episode_ends(episode_id):
 
 def sample_future_indices(key, episode_id, gamma):
     """Future time index t' for every (t, column). episode_id: (T, B) ints -> (T, B) ints.
-
     P(t' = t + k) is proportional to gamma^(k-1) for k = 1 .. L, where L = steps left in
-    the same episode (a geometric Geom(1 - gamma) truncated at the episode's and the
-    buffer's end), sampled by inverting the truncated CDF  P(k' <= k) = (1 - gamma^k) / (1 - gamma^L).
-    Where no later step of the episode exists (L = 0), t' = t.
+    the same episode (Geom(1 - gamma) truncated at the episode's and the buffer's end), sampled by
+    inverting the truncated CDF P(k' <= k) = (1 - gamma^k) / (1 - gamma^L); t' = t where L = 0.
     """
     if not 0.0 < float(gamma) < 1.0:
         raise ValueError(f"gamma must lie in (0, 1), got {gamma}")
@@ -228,10 +214,8 @@ def mask_logits(logits, mask):
 
 def gumbel_softmax(key, logits, tau=1.0):
     """Straight-through Gumbel-softmax. logits: (B, n) -> (hard, soft), both (B, n).
-
-    soft = softmax((logits + Gumbel noise) / tau) is the relaxed sample; hard is the one-hot
-    of its argmax (an exact sample of softmax(logits)) whose gradient is the gradient of soft.
-    """
+    soft = softmax((logits + Gumbel noise) / tau) is the relaxed sample; hard, the one-hot of its argmax
+    (an exact sample of softmax(logits)), has the gradient of soft."""
     soft = jax.nn.softmax((logits + jax.random.gumbel(key, logits.shape)) / tau, axis=-1)
     hard = jax.nn.one_hot(jnp.argmax(soft, axis=-1), logits.shape[-1])
     return soft + jax.lax.stop_gradient(hard - soft), soft
@@ -239,7 +223,6 @@ def gumbel_softmax(key, logits, tau=1.0):
 
 def discrete_head(key, out, mask, config: Config, deterministic=False):
     """Actor output (B, n) logits -> ActorOut. The critic sees `config.critic_action`:
-
     relaxed  the relaxed sample softmax((logits + g) / tau) whose argmax is executed (the paper)
     softmax  the noise-free softmax(logits)
     onehot   the executed one-hot, straight-through in the actor loss (the paper's "conventional")
@@ -254,8 +237,7 @@ def discrete_head(key, out, mask, config: Config, deterministic=False):
 
 
 def tanh_gaussian_head(key, out, mask, config: Config, deterministic=False):
-    """Actor output (B, 2 dim) = mean, log std -> ActorOut with a = tanh(u), u ~ N(mean, std)
-    (continuous actions; the densities are minicrl/gaussian.py's)."""
+    """Actor output (B, 2 dim) = mean, log std -> ActorOut, a = tanh(u), u ~ N(mean, std) (gaussian.py)."""
     mean, log_std = gaussian_params(out)
     u = mean if deterministic else mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape)
     a = jnp.tanh(u)
@@ -313,8 +295,7 @@ def critic_loss(critic_params, batch: Batch, config: Config, loss_fn=infonce_los
     logits = energy(phi(critic_params, batch.obs, batch.action), psi(critic_params, batch.goal))
     loss = loss_fn(logits, config.loss_kind, config.logsumexp_penalty)
     # A hit is any goal equal to the true one: duplicates of a goal are not the critic's error.
-    guess = batch.goal[jnp.argmax(logits, axis=1)]
-    accuracy = jnp.mean(jnp.all(guess == batch.goal, axis=-1))
+    accuracy = jnp.mean(jnp.all(batch.goal[jnp.argmax(logits, axis=1)] == batch.goal, axis=-1))
     return loss, {"critic_loss": loss, "critic_accuracy": accuracy}
 
 
@@ -322,7 +303,6 @@ def actor_loss(actor_params, params, key, batch: Batch, config: Config, head):
     """E[alpha log pi(a | o, g) - f(o, a, g)], a ~ pi fresh and differentiable, g relabeled."""
     out = act({**params, "actor": actor_params}, key, batch.obs, batch.goal, batch.mask, config, head)
     f = critic_f(params, batch.obs, out.critic_action, batch.goal)   # (B,)
-    # log_prob: E_pi[log pi] exactly for discrete actions, one sample's log pi for continuous
     alpha = jnp.exp(jax.lax.stop_gradient(params["log_alpha"]))
     return jnp.mean(alpha * out.log_prob - f), -jnp.mean(out.log_prob)
 
@@ -348,8 +328,7 @@ def update_step(state: TrainState, batch: Batch, key, config: Config, pieces: Pi
         params["actor"], params, key, batch, config, pieces.head)
     g_alpha = jax.grad(alpha_loss)(params["log_alpha"], entropy, pieces.target_entropy)
     critic_params = {"phi": params["phi"], "psi": params["psi"]}
-    (_, info), g_critic = jax.value_and_grad(critic_loss, has_aux=True)(
-        critic_params, batch, config, pieces.loss_fn)
+    (_, info), g_critic = jax.value_and_grad(critic_loss, has_aux=True)(critic_params, batch, config, pieces.loss_fn)
     grads = {"actor": g_actor, "log_alpha": g_alpha, **g_critic}
     updates, opt_state = OPTIMIZER(config.lr).update(grads, state.opt_state, params)
     info.update(actor_loss=a_loss, entropy=entropy, alpha=jnp.exp(params["log_alpha"]))
@@ -378,12 +357,9 @@ def init_buffer(max_size, example: Transition):
 
 @jax.jit  # compiled once: a host env's collect (Tag) calls it from Python every epoch
 def add_to_buffer(buffer: Buffer, chunk: Transition):
-    """Append a rollout chunk with leaves (U, C, ...), dropping the U oldest rows (FIFO).
-
-    Rows in time order let relabeling walk forward without wrap-around. They move up one at a time,
-    in place: the runner donates the buffer, so no second buffer-sized array is made (as a
-    concatenate would: 1.3 GB at the paper's scale).
-    """
+    """Append a rollout chunk with leaves (U, C, ...), dropping the U oldest rows (FIFO). Rows in time
+    order let relabeling walk forward without wrap-around; they move up one at a time, in place (the
+    runner donates the buffer), where a concatenate would make a second buffer-sized array."""
     U, max_size = chunk.episode_id.shape[0], buffer.data.episode_id.shape[0]
 
     def append(old, new):
@@ -399,10 +375,8 @@ def add_to_buffer(buffer: Buffer, chunk: Transition):
 
 def sample_batch(key, buffer: Buffer, future, batch_size, rows="all"):
     """Uniform (t, column) pairs from the filled rows, each with its future goal at future[t, c].
-
-    rows="choice" prefers rows whose agent had more than one valid action (a dead SMAX unit
-    can only stop, and would pull the entropy towards 0): of twice the candidates, those first.
-    """
+    rows="choice" prefers rows whose agent had more than one valid action (a dead SMAX unit can
+    only stop, and would pull the entropy towards 0): of twice the candidates, those first."""
     T, C = buffer.data.episode_id.shape
     draws = batch_size if rows == "all" else 2 * batch_size
     k_t, k_c = jax.random.split(key)
@@ -445,25 +419,20 @@ class Setup(NamedTuple):
 
 
 def make_setup(config: Config, env=None, g_star=None, **overrides) -> Setup:
-    """Check the config, make the env (make_env(config.env) unless given) and ICRL's pieces, any
-    of them replaced (overrides: Pieces' fields; None keeps one), and compile acting,
-    recording and updating once."""
+    """Check the config, make the env (make_env(config.env) unless given) and ICRL's pieces (overrides:
+    Pieces' fields; None keeps one), and compile acting, recording and updating once."""
     check_config(config)
-    env = make_env(config.env) if env is None else env
-    runner.network_obs_dim(env, config)                             # checks obs_columns
     if set(overrides) - set(Pieces._fields):
         raise TypeError(f"unknown pieces {sorted(set(overrides) - set(Pieces._fields))}; they are {Pieces._fields}")
+    env = make_env(config.env) if env is None else env
+    runner.network_obs_dim(env, config)                             # checks obs_columns
     spec, target = env.action_spec, config.target_entropy
     if target is None:  # the paper's -0.5 dim; for discrete actions half the uniform entropy
         target = 0.5 * math.log(spec.size) if spec.kind == "discrete" else -0.5 * spec.size
     pieces = Pieces(infonce_loss, sample_future_indices, env.m_g, default_head(spec), float(target),
                     SAMPLERS[config.sample_rows], actor_loss)._replace(
         **{k: v for k, v in overrides.items() if v is not None})
-    g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
-    goal = pieces.m_g(jnp.asarray(batched(env, 1).reset(jax.random.PRNGKey(0))[0][0]))
-    if g_star.ndim != 1 or jnp.shape(goal)[-1] != g_star.shape[0]:
-        raise ValueError(f"g_star has shape {g_star.shape} but the goal map m_g returns goals of "
-                         f"shape {jnp.shape(goal)}: the commanded goal must be a vector of the goal size")
+    g_star = runner.commanded_goal(env, g_star, pieces.m_g)
     return Setup(config, env, batched(env, config.num_envs), pieces, g_star, make_policy(g_star, config, pieces.head),
                  jax.jit(partial(record, m_g=pieces.m_g, columns=config.obs_columns)),
                  jax.jit(partial(update_epoch, config=config, pieces=pieces)))
@@ -477,14 +446,12 @@ def env_step(setup: Setup, params, carry: runner.EnvCarry, key):
 
 
 def collect(setup: Setup, params, envs: runner.EnvCarry, buffer: Buffer, key):
-    """One epoch of data: unroll_length steps of every env, stored as (U, E x N) columns.
-    train_success is nan in an epoch where no episode ended."""
+    """One epoch of data: unroll_length steps of every env, stored as (U, E x N) columns."""
     step = partial(env_step, setup, params)
     envs, (tr, done, success) = runner.rollout(setup.envs, step, envs, key, setup.config.unroll_length)
     U, E, N = tr.episode_id.shape
     buffer = add_to_buffer(buffer, jax.tree.map(lambda x: x.reshape(U, E * N, *x.shape[3:]), tr))
-    episodes = done.sum()
-    return envs, buffer, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
+    return envs, buffer, runner.episode_stats(done, success)
 
 
 def update_epoch(state: TrainState, buffer: Buffer, key, config: Config, pieces: Pieces):
@@ -530,19 +497,14 @@ def epoch(setup: Setup, carry: Carry, update=True):
     buffer is still warming up (update=False)."""
     key, k_collect, k_update, k_eval = jax.random.split(carry.key, 4)
     envs, buffer, row = collect(setup, carry.state.params, carry.envs, carry.buffer, k_collect)
-    state = carry.state
-    if update:
-        state, info = setup.update(state, buffer, k_update)
-        row = {**row, **info}
-    return Carry(state, envs, buffer, key, k_eval), row
+    state, info = setup.update(carry.state, buffer, k_update) if update else (carry.state, {})
+    return Carry(state, envs, buffer, key, k_eval), {**row, **info}
 
 
 def make_train(config: Config, env=None, **overrides):
-    """Wire an environment and the pieces into train(key) -> (params, metrics).
-
-    overrides: loss_fn, relabel, m_g, g_star, head, sample_batch, actor_loss (see Pieces); the
-    rest comes from `env`, which defaults to make_env(config.env). metrics: per-epoch lists.
-    """
+    """Wire an environment and the pieces into train(key) -> (params, metrics {name: per-epoch list}).
+    overrides: loss_fn, relabel, m_g, g_star, head, sample_batch, actor_loss (see Pieces); the rest
+    comes from `env`, which defaults to make_env(config.env)."""
     return partial(train, make_run(config, env, **overrides), config)
 
 

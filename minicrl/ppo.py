@@ -260,7 +260,7 @@ def make_setup(config: Config, env=None, algo="ippo", reward_fn=None) -> Setup:
                          "environment has no world_state(state) (host envs: BatchedEnv.world_state)")
     obs_dim, probe = runner.network_obs_dim(env, config), batched(env, 1)
     critic_dim = obs_dim if algo == "ippo" else np.shape(probe.world_state(probe.reset(jax.random.PRNGKey(0))[1]))[-1]
-    g_star = jnp.asarray(env.g_star, jnp.float32)
+    g_star = runner.commanded_goal(env)
     update = jax.jit(partial(update_epoch, config=config, g_star=g_star, kind=env.action_spec.kind))
     return Setup(algo, config, env, envs, reward_fn or goal_reward, g_star,
                  icrl.make_policy(g_star, config, head(env)), critic_dim, update)
@@ -296,13 +296,11 @@ def env_step(setup: Setup, params, carry: runner.EnvCarry, key):
 
 
 def collect(setup: Setup, params, envs: runner.EnvCarry, key):
-    """One epoch of data: (envs, trajectory (T, E, N, ...), V(x_T) (E, N), statistics).
-    train_success is nan in an epoch where no episode ended."""
+    """One epoch of data: (envs, trajectory (T, E, N, ...), V(x_T) (E, N), runner.episode_stats)."""
     step = partial(env_step, setup, params)
     envs, (traj, done, success) = runner.rollout(setup.envs, step, envs, key, setup.config.unroll_length)
     last_value = value(params, critic_input(setup, envs), setup.g_star)
-    episodes = done.sum()
-    return envs, traj, last_value, {"episodes": episodes, "train_success": (success & done).sum() / episodes}
+    return envs, traj, last_value, runner.episode_stats(done, success)
 
 
 class Carry(NamedTuple):

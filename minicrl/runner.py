@@ -92,6 +92,17 @@ def network_obs_dim(env, config: RunConfig):
     return len(columns)
 
 
+def commanded_goal(env, g_star=None, m_g=None):
+    """g* as a float vector (env.g_star unless given), checked against the size of the goals that m_g
+    (env.m_g unless given) makes of a reset's observation."""
+    g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
+    goal = (m_g or env.m_g)(jnp.asarray(batched(env, 1).reset(jax.random.PRNGKey(0))[0][0]))
+    if g_star.ndim != 1 or jnp.shape(goal)[-1] != g_star.shape[0]:
+        raise ValueError(f"g_star has shape {g_star.shape} but the goal map m_g returns goals of "
+                         f"shape {jnp.shape(goal)}: the commanded goal must be a vector of the goal size")
+    return g_star
+
+
 # ---- 2. Acting: every agent of every env acts on g*, one env step at a time --------------
 class EnvCarry(NamedTuple):
     """The environments between two steps."""
@@ -139,6 +150,13 @@ def from_reset(envs, policy, params, key, length, keep):
     info) says what each step returns, stacked on a leading time axis (L, E, ...)."""
     k_reset, k_run = jax.random.split(key)
     return rollout(envs, partial(keep_step, envs, policy, params, keep), reset(envs, k_reset), k_run, length)[1]
+
+
+def episode_stats(done, success):
+    """Episodes ended in a rollout, and the fraction of them that reached the goal (nan where none
+    ended). done, success: (U, E) bool."""
+    episodes = done.sum()
+    return {"episodes": episodes, "train_success": (success & done).sum() / episodes}
 
 
 def done_and_success(carry, out, mask, done, info):
