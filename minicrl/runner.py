@@ -241,7 +241,7 @@ class Run:
                 raise ValueError("train_seeds vmaps over seeds and needs a JAX env; train a host env "
                                  "seed by seed with make_train")
             fn = jax.vmap(fn, in_axes=(0, None)) if over_seeds else fn
-            # donated, the carry (replay buffer: over 1 GB per seed at the paper's scale) is updated in place
+            # donated, the carry (GBs of replay at the paper's scale: benchmarks/paper_preset.py) updates in place
             self.compiled[name, over_seeds] = jax.jit(fn, donate_argnums=0 if donate else ()) \
                 if self.learner.is_jax else fn
         return self.compiled[name, over_seeds]
