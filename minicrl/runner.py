@@ -93,13 +93,16 @@ def network_obs_dim(env, config: RunConfig):
 
 
 def commanded_goal(env, g_star=None, m_g=None):
-    """g* as a float vector (env.g_star unless given), checked against the size of the goals that m_g
-    (env.m_g unless given) makes of a reset's observation."""
+    """g* as a float vector (env.g_star unless given), checked against the goals' size: that of the goals
+    m_g makes of a reset's observation, or env.goal_dim for a learner that reads no goal map (PPO)."""
     g_star = jnp.asarray(env.g_star if g_star is None else g_star, jnp.float32)
-    goal = (m_g or env.m_g)(jnp.asarray(batched(env, 1).reset(jax.random.PRNGKey(0))[0][0]))
-    if g_star.ndim != 1 or jnp.shape(goal)[-1] != g_star.shape[0]:
-        raise ValueError(f"g_star has shape {g_star.shape} but the goal map m_g returns goals of "
-                         f"shape {jnp.shape(goal)}: the commanded goal must be a vector of the goal size")
+    if m_g is None:
+        size = env.goal_dim
+    else:
+        size = jnp.shape(m_g(jnp.asarray(batched(env, 1).reset(jax.random.PRNGKey(0))[0][0])))[-1]
+    if g_star.ndim != 1 or g_star.shape[0] != size:
+        raise ValueError(f"g_star has shape {g_star.shape} but the goals have size {size}: the commanded "
+                         f"goal must be a vector of the goal size")
     return g_star
 
 
