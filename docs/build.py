@@ -77,15 +77,11 @@ def execute(notebook, fast, folder=None, env=None, timeout=1800):
     pythonpath = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
     settings = {"MINICRL_FAST": "1" if fast else "0", "MPLBACKEND": INLINE, "JAX_PLATFORMS": "cpu",
                 "PYTHONPATH": pythonpath, **(env or {})}
-    saved = {name: os.environ.get(name) for name in settings}
-    os.environ.update(settings)          # the kernel inherits this process's environment
-    try:
-        nb = nbformat.read(notebook, as_version=4)
-        nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
-                                resources={"metadata": {"path": str(folder or notebook.parent)}}).execute()
-    finally:
-        for name, value in saved.items():
-            os.environ.pop(name) if value is None else os.environ.__setitem__(name, value)
+    nb = nbformat.read(notebook, as_version=4)
+    # the kernel gets its own environment: this process's stays as it is, whichever thread runs
+    nbclient.NotebookClient(nb, timeout=timeout, kernel_name="python3",
+                            resources={"metadata": {"path": str(folder or notebook.parent)}}
+                            ).execute(env={**os.environ, **settings})
     return nb
 
 
