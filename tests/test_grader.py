@@ -154,7 +154,7 @@ def test_similarity_reports_pasted_code_and_no_other_correct_answer(tmp_path):
     folder.mkdir()
     (folder / "ex02_relabeling.py").write_text(
         "import jax\nimport jax.numpy as jnp\n\n\n"
-        + pasted(icrl_source, "episode_ends", "episode_ends", {"episode_id": "ids", "closes": "done"}))
+        + pasted(icrl_source, "episode_ends", "episode_ends", {"episode_id": "ids", "same_as_next": "same"}))
     (folder / "ex01_infonce.py").write_text(
         "import numpy as np\n\n\n" + pasted(lesson_source, lesson_fn.name, "infonce_loss", {}))
     found = {r["function"]: r["same_as"] for r in similarity.report(folder, gradelib.EXERCISES)}

@@ -30,8 +30,7 @@ class Normalise(ast.NodeTransformer):
 
     def visit_FunctionDef(self, node):
         node.name, node.returns = self.rename(node.name), None
-        if node.body and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant) \
-                and isinstance(node.body[0].value.value, str):
+        if ast.get_docstring(node, clean=False) is not None:
             node.body = node.body[1:] or [ast.Pass()]
         return self.generic_visit(node)
 
@@ -47,8 +46,7 @@ class Normalise(ast.NodeTransformer):
 def statements(node):
     """Statements inside a function, its docstring left out."""
     body = [n for n in ast.walk(node) if isinstance(n, ast.stmt) and n is not node]
-    docstring = node.body and isinstance(node.body[0], ast.Expr) and isinstance(node.body[0].value, ast.Constant)
-    return len(body) - bool(docstring)
+    return len(body) - (ast.get_docstring(node, clean=False) is not None)
 
 
 def fingerprint(node):
